@@ -167,6 +167,12 @@ class DeviceService:
         self._rt_done = False
         #: applied displacement from which an "open" divider counts as a fault [m]
         self._open_d = min(OPEN_CIRCUIT_D_M, 0.6 * lim.d_max_m)
+        #: called on the loop thread at the end of every period with the period's time [s]
+        #: (the systemd watchdog is fed from here: a hung loop stops feeding it)
+        self.on_period: Callable[[float], None] | None = None
+        #: called on the receiving thread right after an accepted command has been driven to
+        #: the servos, with the command and the time after the write [s] (benchmarks)
+        self.on_command_applied: Callable[[Command, float], None] | None = None
 
     # ------------------------------------------------------------------ links
 
@@ -293,6 +299,8 @@ class DeviceService:
         self._force_mode_step(now)
         self._update_safety(now, publish_change=False)
         self._publish(now)
+        if self.on_period is not None:
+            self.on_period(now)
 
     def _read_force(self, now: float) -> None:
         volts = self._volts
@@ -402,6 +410,8 @@ class DeviceService:
         self._applied_cmds += 1
         self.safety.command(t_rx, pose, ttl=cmd.ttl)  # the watchdog counts from arrival
         self._update_safety(now)
+        if self.on_command_applied is not None:
+            self.on_command_applied(cmd, self.clock())
 
     def _force_mode_step(self, now: float) -> None:
         """FORCE commands: integrate d toward the force set point (k_t-like gain)."""
