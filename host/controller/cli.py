@@ -25,6 +25,8 @@ SUBCOMMANDS: list[tuple[str, str, str]] = [
     ("bridge", "host.controller.commands.bridge",
      "make a thimble on a serial port or CAN bus appear on Zenoh"),
     ("replay", "host.controller.commands.replay", "play a session recording back into figures"),
+    ("router", "host.controller.commands.router",
+     "run a Zenoh router, for networks where the host and thimbles cannot reach each other"),
     ("deploy", "host.controller.commands.deploy",
      "install or update pi-thimble on a Raspberry Pi over SSH and check it comes alive"),
     ("keys", "host.controller.commands.keys",
