@@ -7,7 +7,11 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test env lint experiments lock clean
+.PHONY: demo test env lint experiments lock clean sshd
+
+# openssh-server for hil_tests/test_deploy_ssh.py (the test starts its own sshd on 127.0.0.1).
+# Installed only by `make test`, only when missing and only as root; `make demo` never needs it.
+SSHD_VERSION ?= 1:9.2p1-2+deb12u10
 
 $(STAMP): requirements.lock pyproject.toml firmware/pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,8 +24,35 @@ env: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/thimble-host demo
 
-test: $(STAMP)
+test: $(STAMP) sshd
 	$(PY) -m pytest
+
+# Debian's openssh-server at a pinned version (falls back to the candidate, loudly, when the
+# archive no longer has the pin). policy-rc.d answering 101 keeps apt from starting an sshd on
+# port 22 (the test runs its own on a loopback port); an existing policy-rc.d is left alone.
+sshd:
+	@if [ -x /usr/sbin/sshd ]; then exit 0; fi; \
+	if [ "$$(id -u)" != 0 ]; then \
+	  echo "sshd: /usr/sbin/sshd missing and not root: hil_tests/test_deploy_ssh.py will skip"; \
+	  exit 0; fi; \
+	export DEBIAN_FRONTEND=noninteractive; \
+	if ! apt-cache policy openssh-server | grep -qF " $(SSHD_VERSION) "; then \
+	  apt-get update -q || true; fi; \
+	want="openssh-server=$(SSHD_VERSION)"; \
+	if ! apt-cache policy openssh-server | grep -qF " $(SSHD_VERSION) "; then \
+	  cand=$$(apt-cache policy openssh-server | sed -n 's/^ *Candidate: *//p'); \
+	  echo "##################################################################"; \
+	  echo "WARNING: openssh-server $(SSHD_VERSION) is no longer in the archive;"; \
+	  echo "WARNING: installing the candidate $$cand instead (update SSHD_VERSION)"; \
+	  echo "##################################################################"; \
+	  want="openssh-server=$$cand"; fi; \
+	made_policy=0; \
+	if [ ! -e /usr/sbin/policy-rc.d ]; then \
+	  printf '#!/bin/sh\nexit 101\n' > /usr/sbin/policy-rc.d; chmod 755 /usr/sbin/policy-rc.d; \
+	  made_policy=1; fi; \
+	apt-get install -y -q --no-install-recommends "$$want"; rc=$$?; \
+	if [ $$made_policy = 1 ]; then rm -f /usr/sbin/policy-rc.d; fi; \
+	exit $$rc
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
