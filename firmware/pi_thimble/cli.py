@@ -101,15 +101,56 @@ def open_links(cfg: Config, args: argparse.Namespace | None, service: Any) -> li
     return links
 
 
+def systemd_hooks(service: Any, notifier: Any, status: str) -> None:
+    """Feed systemd from the device loop: ``service.on_period`` (called on the loop thread at
+    the end of every period) sends ``READY=1`` with ``status`` after the first period (links
+    attached, the loop runs), then ``WATCHDOG=1`` at most every half watchdog time, and a
+    ``STATUS=`` line when the device's mode or its reason changes. A hung loop stops calling
+    on_period, the pings stop and systemd restarts the unit (``WatchdogSec`` +
+    ``Restart=on-failure``).
+
+    ``notifier``: a :class:`pi_thimble.sdnotify.Notifier` (disabled outside systemd: then no
+    hook is installed at all).
+    """
+    if not notifier.enabled:
+        return
+    ready = False
+    last_mode: Any = None
+
+    def on_period(now: float) -> None:
+        nonlocal ready, last_mode
+        if not ready:
+            ready = True
+            notifier.ready(status)
+        notifier.watchdog(now)
+        mode = (service.safety.mode, service.safety.reason)
+        if mode != last_mode:
+            last_mode = mode
+            notifier.status(f"{mode[0].name} ({mode[1].name}); {status}")
+
+    service.on_period = on_period
+
+
 def run_service(cfg: Config, args: argparse.Namespace | None, *,
-                duration: float | None = None, install_signals: bool = True) -> Any:
+                duration: float | None = None, install_signals: bool = True,
+                notifier: Any = None) -> Any:
     """Open hardware and links, run the device loop until a signal (or ``duration``).
 
     The loop runs on its own thread; the main thread only waits and handles signals, so a
     signal handler never runs inside the loop's own locks. Returns the stopped service.
+    ``notifier``: a :class:`pi_thimble.sdnotify.Notifier` to tell systemd about start-up,
+    liveness of the loop (watchdog) and shutdown (see :func:`systemd_hooks`); None: none.
     """
     from pi_thimble.device import DeviceService
     from pi_thimble.hardware import open_hardware
+
+    stopping_sent = False
+
+    def _stopping(reason: str) -> None:
+        nonlocal stopping_sent
+        if notifier is not None and not stopping_sent:
+            stopping_sent = True
+            notifier.stopping(f"stopping: {reason}")
 
     cal = _load_calibration(cfg)
     hw = open_hardware(cfg)
@@ -117,9 +158,18 @@ def run_service(cfg: Config, args: argparse.Namespace | None, *,
     try:
         service = DeviceService(cfg, hw, cal)
         links = open_links(cfg, args, service)
+        if notifier is not None:
+            systemd_hooks(service, notifier,
+                          f"device {cfg.device.id} ({cfg.device.name}) at "
+                          f"{cfg.rates.loop_hz:g} Hz, hardware {cfg.hardware.backend}")
+            if notifier.watchdog_s is not None:
+                log.info("systemd watchdog %g s: fed from the device loop every %g s",
+                         notifier.watchdog_s, notifier.ping_interval)
         if install_signals:
             def _stop(signum: int, _frame: Any) -> None:
-                log.info("signal %s: stopping", signal.Signals(signum).name)
+                name = signal.Signals(signum).name
+                log.info("signal %s: stopping", name)
+                _stopping(name)
                 service.request_stop()
 
             signal.signal(signal.SIGTERM, _stop)
@@ -144,6 +194,7 @@ def run_service(cfg: Config, args: argparse.Namespace | None, *,
             raise ThimbleError(f"device loop crashed: {crashed[0]!r}") from crashed[0]
         return service
     finally:
+        _stopping("shutdown")
         for link in links:
             link.close()
         hw.close()
@@ -153,8 +204,11 @@ def run_service(cfg: Config, args: argparse.Namespace | None, *,
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from pi_thimble.sdnotify import Notifier
+
     cfg = _load_config(args)
-    service = run_service(cfg, args)
+    with Notifier.from_environment(unset=True) as notifier:
+        service = run_service(cfg, args, notifier=notifier)
     st = service.stats()
     log.info("stopped after %d periods: %d overruns, %d commands applied, %d watchdog trips",
              st.periods, st.overruns, st.commands_applied, st.watchdog_trips)
