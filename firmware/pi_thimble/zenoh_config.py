@@ -27,6 +27,11 @@ from pi_thimble.errors import ConfigError
 
 MODES: tuple[str, ...] = ("peer", "client", "router")
 _PROTOCOLS = ("tcp", "udp", "tls", "quic", "unixsock-stream", "ws", "serial", "unixpipe")
+#: how often a lost connect endpoint is tried again [ms]: Zenoh's own default backs off to 4 s,
+#: which would keep a restarted thimble or router unreachable for up to 4 s (issue 7: feedback
+#: back within 2 s of a device's restart, data again within 5 s of a router's)
+RECONNECT_RETRY: dict[str, float] = {"period_init_ms": 100, "period_max_ms": 500,
+                                     "period_increase_factor": 2}
 
 
 def _endpoints(field: str, values: Iterable[str] | str | None) -> list[str]:
@@ -77,6 +82,8 @@ def make_config(
         if lis or base is None:
             conf.insert_json5("listen/endpoints", json.dumps(lis))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
+        if base is None:
+            conf.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
         for key, value in (extra or {}).items():
             conf.insert_json5(str(key), json.dumps(value))
     except zenoh.ZError as e:
