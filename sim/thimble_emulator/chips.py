@@ -13,6 +13,13 @@ silent, as with a cut wire). ``EmulatedMCP3008.unplugged`` lets MISO float high,
 ``EmulatedADS1115.stall`` never finishes a conversion, ``EmulatedPCA9685.power_cycle()`` resets
 its registers as a supply glitch would.
 
+Time stamps for benchmarks (``pi_thimble.latency``), on the monotonic clock [s], set at the end of
+the transfer that did it: ``EmulatedMCP3008.t_conversion`` (last conversion), and for the servo
+chips the last write that set pulse widths, with the writing thread's ident
+(``EmulatedPCA9685.t_pulse_write`` / ``pulse_write_thread`` / ``pulse_write_changed``, the
+Maestro's ``t_target`` on its pty thread, ``EmulatedGpioPwm.t_servo`` / ``servo_thread``).
+They only record; nothing in the byte protocols depends on them.
+
 Where a datasheet leaves a case undefined, the emulator picks the answer that makes a driver
 bug visible and says so in the docstring (NAK on a reserved register, 0xFF for extra bytes).
 """
@@ -75,6 +82,8 @@ class EmulatedMCP3008:
         self.unplugged = False
         self.transfers = 0
         self.conversions = 0
+        #: monotonic time [s] at the end of the last conversion (benchmarks); -inf: none yet
+        self.t_conversion = -math.inf
 
     def code(self, sgl: bool, sel: int) -> int:
         """The 10-bit result for SGL/DIFF = ``sgl`` and D2..D0 = ``sel``."""
@@ -100,6 +109,7 @@ class EmulatedMCP3008:
         cfg = (word >> (nbits - 1 - (s + 4))) & 0xF
         code = self.code(bool(cfg & 0x8), cfg & 0x7)
         self.conversions += 1
+        self.t_conversion = time.monotonic()
         lsb_first = 0
         for k in range(1, 10):
             lsb_first = (lsb_first << 1) | ((code >> k) & 1)
@@ -347,6 +357,13 @@ class EmulatedPCA9685:
         #: Datasheet rules a driver broke (messages); a correct driver leaves it empty.
         self.violations: list[str] = []
         self.writes = 0
+        #: the last write that touched a PWM (LEDn / ALL_LED) register, for benchmarks: its
+        #: end [s, ``clock``], the ident of the thread that wrote, and whether any register
+        #: value changed; ``pulse_writes`` counts such writes
+        self.t_pulse_write = -math.inf
+        self.pulse_write_thread = 0
+        self.pulse_write_changed = False
+        self.pulse_writes = 0
         self.power_cycle()
         self.violations.clear()
 
@@ -429,11 +446,18 @@ class EmulatedPCA9685:
             raise _nak(f"PCA9685 register {reg:#04x} is reserved")
         with self._lock:
             self.writes += 1
+            pwm = _LED0 <= reg <= 0x45 or _ALL_LED <= reg <= 0xFD
+            before = bytes(self._regs[_LED0:0x46]) if pwm else b""
             p = reg
             for b in data:
                 self._write_reg(p, b)
                 if self._regs[_MODE1] & _AI:
                     p = self._next(p)
+            if pwm:
+                self.pulse_write_changed = before != self._regs[_LED0:0x46]
+                self.pulse_writes += 1
+                self.pulse_write_thread = threading.get_ident()
+                self.t_pulse_write = self.clock()
 
     def i2c_read(self, reg: int, n: int) -> bytes:
         if 0x46 <= reg <= 0xF9:
@@ -522,6 +546,8 @@ class MaestroPty:
         self.bus_error = False
         self.commands = 0
         self.dropped = 0
+        #: monotonic time [s] of the last decoded set-target command (on the pty thread)
+        self.t_target = -math.inf
         self._lock = threading.Lock()
         self._targets = [0] * n_channels
         self._speed = [0] * n_channels
@@ -590,6 +616,7 @@ class MaestroPty:
             q = a[1] | a[2] << 7
             self._targets[a[0]] = 0 if q == 0 else min(max(q, self.min_q), self.max_q)
             self.commands += 1
+            self.t_target = time.monotonic()
         elif cmd == 0x87:
             self._speed[a[0]] = a[1] | a[2] << 7
         elif cmd == 0x89:
@@ -697,6 +724,9 @@ class EmulatedGpioPwm:
         self.bus_error = False
         self.closed = False
         self.calls = 0
+        #: monotonic time [s] at the end of the last servo() call and the caller's thread ident
+        self.t_servo = -math.inf
+        self.servo_thread = 0
         self._lock = threading.Lock()
         self._pulse: dict[int, int] = {}
         self._freq: dict[int, float] = {}
@@ -717,6 +747,8 @@ class EmulatedGpioPwm:
             self.calls += 1
             self._pulse[gpio] = width
             self._freq[gpio] = float(freq_hz)
+            self.servo_thread = threading.get_ident()
+            self.t_servo = time.monotonic()
 
     def pulses_us(self, gpio: int) -> float | None:
         """Pulse width [µs] on ``gpio``, or None when it sends none."""

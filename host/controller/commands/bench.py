@@ -14,6 +14,10 @@
   ``null`` where the MuJoCo team cannot be built (the reason is in ``notes``);
 - ``goals``: the issue's goals (step ≤ 60 µs at N = 2, t(16)/t(2) ≤ 8) and whether they are met.
 The machine is shared; medians over many steps keep the figures meaningful but noisy.
+
+``thimble-host bench latency [--seconds S] [--rate HZ] [--connect ENDPOINT] [--json]``: state
+and command latency against a raw Zenoh round trip (:mod:`host.controller.bench_latency`,
+docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ log = logging.getLogger(__name__)
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser("bench", help="benchmarks that print figures (control, ...)",
+    p = sub.add_parser("bench", help="benchmarks that print figures (control, latency)",
                        description="Benchmarks that print figures.")
     targets = p.add_subparsers(dest="target", metavar="TARGET")
     c = targets.add_parser("control", help="time one control step and one 1 kHz tick per N")
@@ -48,6 +52,29 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     c.add_argument("--json", action="store_true", help="print one JSON object")
     c.add_argument("--seed", type=int, default=0, help="seed of the random observations")
     c.set_defaults(func=run_control)
+    lat = targets.add_parser(
+        "latency", help="state and command latency against a raw Zenoh round trip",
+        description="Start the device service over the emulator in its own process (or use "
+                    "one running `python -m pi_thimble.latency` at --connect) and measure "
+                    "state latency (FSR sample -> host), command latency (host send -> servo "
+                    "chip write) and a raw Zenoh ping-pong between the same two processes. "
+                    "Exit 0 unless the benchmark could not run (missed goals are printed).")
+    lat.add_argument("--seconds", type=float, default=10.0,
+                     help="measured time [s] (default 10; the max goal asks for 600)")
+    lat.add_argument("--rate", type=float, default=100.0,
+                     help="device loop rate and command rate [Hz] (default 100)")
+    lat.add_argument("--connect", default=None, metavar="ENDPOINT",
+                     help="a device already running `python -m pi_thimble.latency --listen "
+                          "ENDPOINT` (e.g. tcp/<pi>:7447); its clock offset is estimated. "
+                          "Default: start one over the emulator on a free loopback port")
+    lat.add_argument("--hardware", choices=("emulated", "pi"), default="emulated",
+                     help="backend of the device started here (default emulated)")
+    lat.add_argument("--config", default=None, help="device config TOML for the device "
+                     "started here (default: the shipped one)")
+    lat.add_argument("--prefix", default="bench", help="Zenoh key prefix (default bench)")
+    lat.add_argument("--device-id", type=int, default=1, help="device id (default 1)")
+    lat.add_argument("--json", action="store_true", help="print one JSON object")
+    lat.set_defaults(func=run_latency_cmd)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
     return p
 
@@ -217,6 +244,27 @@ def run_control(args: argparse.Namespace) -> int:
             print(f"{n:>4} {lean[i]:>9.1f} {full[i]:>9.1f} {refs[i]:>8.1f} {t:>9} {f:>10}")
         for note in notes:
             print(f"note: {note}")
+    return 0
+
+
+def run_latency_cmd(args: argparse.Namespace) -> int:
+    """`bench latency`: 0 when it ran (goals met or not), 2 for bad arguments, 1 for errors."""
+    from host.controller.bench_latency import LatencyBenchError, format_table, run_latency
+
+    if not (args.seconds > 0) or not (1.0 <= args.rate <= 500.0):
+        print(f"--seconds {args.seconds!r}: allowed > 0; --rate {args.rate!r}: allowed "
+              f"1..500 Hz", file=sys.stderr)
+        return 2
+    try:
+        r = run_latency(args.seconds, args.rate, connect=args.connect, hardware=args.hardware,
+                        config=args.config, prefix=args.prefix, device_id=args.device_id)
+    except LatencyBenchError as exc:
+        print(f"thimble-host bench latency: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(r, allow_nan=True))
+    else:
+        print(format_table(r))
     return 0
 
 

@@ -1,0 +1,633 @@
+"""`thimble-host bench latency`: state and command latency against a raw Zenoh round trip.
+
+One run, two processes. The device process (:mod:`pi_thimble.latency`) is the real device
+service (DeviceService, the real drivers over the chip emulators or over a Pi's chips, a
+ZenohLink in the device role) plus an echo and a samples queryable on its Zenoh session. This
+process is the host: a ZenohLink in the host role and a ping publisher on one Zenoh session
+(peer mode, explicit endpoint, multicast scouting off). Both use ``time.monotonic()``.
+
+In each host slot (period ``(1 + SWEEP) / rate``) the host sends one Command (``t_host``
+stamped just before the link's put) and, half a slot later, one ping with the commands' QoS.
+The slot is a little longer than the device's period so the arrival of a command sweeps
+every phase of the device's period once every ``1 / (SWEEP · rate)`` slots: with both rates
+exact on one clock the phase would otherwise stay frozen for the whole run (always or never
+colliding with the device's own period work).
+
+Figures [µs]:
+
+- state latency: the State's ``t_device`` (the device period's time, taken just before the
+  ADC is read in that period: the FSR sample's time) → the host link's receive callback;
+  only States published by the period (not mode-change States) are counted;
+- command latency: ``t_host`` → the servo chip's register write that carried the command's
+  pulses (the emulated PCA9685 stamps the end of its I2C write; on a Pi: the driver's write
+  returned); only commands whose application wrote the chip are counted;
+- zenoh round trip: host ping put → device echo → host pong callback (raw Zenoh, the same
+  two sessions, the commands' QoS);
+- ``overhead_ratio`` = max(state p50, command p50) / (round-trip p50 / 2): how much longer our
+  slower one-way path takes than a raw Zenoh one-way trip (``state_overhead_ratio`` and
+  ``cmd_overhead_ratio`` each on its own).
+
+Clocks: on one Linux machine ``time.monotonic()`` is CLOCK_MONOTONIC, one clock for every
+process, so device and host stamps compare directly (``clock = "shared"``). Against a device
+on another machine (``--connect``), the device's clock is mapped onto the host's from the
+ping-pong, NTP style: per window the round trip with the smallest RTT gives the offset
+θ = t_dev − (t_send + t_recv)/2 (error at most half that RTT, from path asymmetry); a
+straight-line fit through the windows' θ also takes out the drift of the two oscillators.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gc
+import json
+import logging
+import math
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from array import array
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from host.controller.errors import ControllerError
+
+log = logging.getLogger(__name__)
+
+SWEEP = 0.01  #: host slot = (1 + SWEEP) device periods: the phase sweeps once per 1/SWEEP slots
+DEFAULT_PREFIX = "bench"
+GOAL_P99_US = 1000.0
+GOAL_OVERHEAD = 1.5
+GOAL_MAX_US = 3000.0
+GOAL_MAX_SECONDS = 600.0  #: the issue asks for the maximum over a run this long [s]
+#: the command pattern: per-command steps far below the device's rate limits (8 rad/s and
+#: 0.1 m/s by default allow 0.16 mrad and 1.6 µm within 20 µs), so that no command is held
+#: back even when it is applied right after the device's own period; every command changes
+#: the pose, hence the pulses, hence writes the servo chip
+PATTERN_TILT_RAD = 0.05  #: amplitude of α and β [rad]
+PATTERN_TILT_N = 2000  #: commands per tilt cycle (step ≤ 2π·0.05/2000 = 0.16 mrad)
+PATTERN_D0_M = 0.002  #: mean displacement [m]
+PATTERN_D_M = 0.001  #: displacement amplitude [m]
+PATTERN_D_N = 4000  #: commands per displacement cycle (step ≤ 1.6 µm)
+
+
+class LatencyBenchError(ControllerError):
+    """The benchmark could not run (device did not start, no data, reply missing)."""
+
+
+# ----------------------------------------------------------------------------- pure parts
+
+
+def percentile(xs: Sequence[float] | np.ndarray, q: float) -> float:
+    """Nearest-rank percentile ``q`` ∈ [0, 100] of the finite values of ``xs`` (NaN if none):
+    the smallest value with at least q % of the samples at or below it."""
+    a = np.asarray(xs, dtype=float)
+    a = np.sort(a[np.isfinite(a)])
+    if a.size == 0:
+        return math.nan
+    k = min(a.size - 1, max(0, int(math.ceil(q / 100.0 * a.size)) - 1))
+    return float(a[k])
+
+
+def summary_us(xs_s: Sequence[float] | np.ndarray) -> dict[str, float | int]:
+    """p50, p99, max, min, mean [µs] and count n of durations ``xs_s`` [s] (NaNs ignored)."""
+    a = np.asarray(xs_s, dtype=float)
+    a = a[np.isfinite(a)] * 1e6
+    if a.size == 0:
+        return {"n": 0, "p50": math.nan, "p99": math.nan, "max": math.nan, "min": math.nan,
+                "mean": math.nan}
+    return {"n": int(a.size), "p50": round(percentile(a, 50), 1),
+            "p99": round(percentile(a, 99), 1), "max": round(float(a.max()), 1),
+            "min": round(float(a.min()), 1), "mean": round(float(a.mean()), 1)}
+
+
+@dataclasses.dataclass(frozen=True)
+class OffsetFit:
+    """The device clock against the host's: t_dev = t_host + a + b·(t_host − t_ref) [s].
+
+    a: offset at t_ref [s]; b: drift (dimensionless; 1e-6 = 1 ppm); t_ref [s, host]; rtt_min
+    [s] the smallest round trip used (the offset's error is at most half of it, from path
+    asymmetry); windows: how many windows gave a sample; residual [s]: RMS of the windows'
+    offsets about the line.
+    """
+
+    a: float
+    b: float
+    t_ref: float
+    rtt_min: float
+    windows: int
+    residual: float
+
+    def offset_at(self, t_host: float | np.ndarray) -> Any:
+        """θ(t_host) = t_dev − t_host [s]."""
+        return self.a + self.b * (np.asarray(t_host) - self.t_ref)
+
+    def to_host(self, t_dev: float | np.ndarray) -> Any:
+        """The host time [s] of a device time: solves t_dev = t_h + a + b·(t_h − t_ref)."""
+        return (np.asarray(t_dev, dtype=float) - self.a + self.b * self.t_ref) / (1.0 + self.b)
+
+
+ZERO_OFFSET = OffsetFit(0.0, 0.0, 0.0, math.nan, 0, 0.0)
+
+
+def estimate_offset(t_send: Sequence[float] | np.ndarray, t_dev: Sequence[float] | np.ndarray,
+                    t_recv: Sequence[float] | np.ndarray, window_s: float = 5.0) -> OffsetFit:
+    """NTP-style offset (and drift) of the device clock from ping-pong samples.
+
+    t_send, t_recv: host times of each ping's put and its pong's arrival [s]; t_dev: the
+    device's time when it echoed [s, device clock] (shapes (K,)). In each ``window_s`` of host
+    time the sample with the smallest round trip is kept (least queueing, so the midpoint
+    (t_send + t_recv)/2 is closest to the echo time); θ_i = t_dev − midpoint. One window: θ
+    is that sample's; several: least-squares line θ = a + b·(t − t_ref), t_ref the mean window
+    time. Raises ValueError without a usable sample.
+    """
+    ts, td, tr = (np.asarray(x, dtype=float) for x in (t_send, t_dev, t_recv))
+    if not (ts.shape == td.shape == tr.shape) or ts.ndim != 1:
+        raise ValueError(f"t_send, t_dev, t_recv: equal 1-D shapes, got {ts.shape}, "
+                         f"{td.shape}, {tr.shape}")
+    ok = np.isfinite(ts) & np.isfinite(td) & np.isfinite(tr) & (tr >= ts)
+    ts, td, tr = ts[ok], td[ok], tr[ok]
+    if ts.size == 0:
+        raise ValueError("estimate_offset: no finite ping-pong sample with t_recv >= t_send")
+    if not window_s > 0:
+        raise ValueError(f"window_s = {window_s!r}: must be > 0 s")
+    rtt = tr - ts
+    mid = 0.5 * (ts + tr)
+    win = np.floor((mid - mid.min()) / window_s).astype(np.int64)
+    picks = []
+    for w in np.unique(win):
+        idx = np.flatnonzero(win == w)
+        picks.append(idx[np.argmin(rtt[idx])])
+    p = np.asarray(picks)
+    t_i, th_i = mid[p], td[p] - mid[p]
+    t_ref = float(t_i.mean())
+    if p.size >= 2 and np.ptp(t_i) > 0:
+        b, a = np.polyfit(t_i - t_ref, th_i, 1)
+    else:
+        b, a = 0.0, float(th_i.mean())
+    res = th_i - (a + b * (t_i - t_ref))
+    return OffsetFit(float(a), float(b), t_ref, float(rtt[p].min()), int(p.size),
+                     float(np.sqrt(np.mean(res ** 2))))
+
+
+def command_pose(k: int) -> tuple[float, float, float]:
+    """The k-th command's (α [rad], β [rad], d [m]): slow circles in tilt and a slow press,
+    so consecutive commands differ a little (far below the rate limits) in every axis."""
+    ph = 2.0 * math.pi * k / PATTERN_TILT_N
+    pd = 2.0 * math.pi * k / PATTERN_D_N
+    return (PATTERN_TILT_RAD * math.sin(ph), PATTERN_TILT_RAD * math.cos(ph),
+            PATTERN_D0_M + PATTERN_D_M * math.sin(pd))
+
+
+def max_pattern_step(limits_tilt_rate: float, limits_d_rate: float) -> float:
+    """The smallest time since the device's previous drive [s] at which the pattern's largest
+    step is still within the rate limits (tilt rate [rad/s], d rate [m/s])."""
+    tilt_step = PATTERN_TILT_RAD * 2.0 * math.pi / PATTERN_TILT_N
+    d_step = PATTERN_D_M * 2.0 * math.pi / PATTERN_D_N
+    return max(tilt_step / limits_tilt_rate, d_step / limits_d_rate)
+
+
+def overhead_ratio(one_way_p50_us: float, rtt_p50_us: float) -> float:
+    """One-way p50 [µs] over half the raw round-trip p50 [µs] (NaN if undefined)."""
+    if not (math.isfinite(one_way_p50_us) and math.isfinite(rtt_p50_us) and rtt_p50_us > 0):
+        return math.nan
+    return one_way_p50_us / (0.5 * rtt_p50_us)
+
+
+def evaluate_goals(r: dict[str, Any]) -> dict[str, Any]:
+    """The issue's goals on a result: p99 ≤ 1 ms both directions, overhead ≤ 1.5, and (with
+    ``--seconds 600``) max ≤ 3 ms both directions; each True/False (False when NaN)."""
+    def le(x: Any, lim: float) -> bool:
+        return isinstance(x, int | float) and math.isfinite(x) and x <= lim
+
+    g: dict[str, Any] = {
+        "state_p99_le_1000us": le(r["state_latency_us_p99"], GOAL_P99_US),
+        "cmd_p99_le_1000us": le(r["cmd_latency_us_p99"], GOAL_P99_US),
+        "overhead_ratio_le_1_5": le(r["overhead_ratio"], GOAL_OVERHEAD),
+        "state_max_le_3000us": le(r["state_latency_us_max"], GOAL_MAX_US),
+        "cmd_max_le_3000us": le(r["cmd_latency_us_max"], GOAL_MAX_US),
+        "max_goal_run_long_enough": r["seconds"] >= GOAL_MAX_SECONDS * 0.99,
+    }
+    g["all_met"] = all(g[k] for k in ("state_p99_le_1000us", "cmd_p99_le_1000us",
+                                      "overhead_ratio_le_1_5", "state_max_le_3000us",
+                                      "cmd_max_le_3000us"))
+    return g
+
+
+def pair_by_seq(host_seq: np.ndarray, dev_seq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (i_host, i_dev) of the sequence numbers present in both (each seq once)."""
+    hs, hi = np.unique(np.asarray(host_seq, dtype=np.int64), return_index=True)
+    ds, di = np.unique(np.asarray(dev_seq, dtype=np.int64), return_index=True)
+    _, a, b = np.intersect1d(hs, ds, assume_unique=True, return_indices=True)
+    return hi[a], di[b]
+
+
+def _st(x: np.ndarray) -> dict[str, float | int]:
+    s = summary_us(x)
+    return {"p50": s["p50"], "p99": s["p99"], "max": s["max"], "n": s["n"]}
+
+
+def analyse(host: dict[str, np.ndarray], dev: dict[str, np.ndarray], meta: dict[str, Any],
+            clock: str, seconds: float, rate_hz: float) -> dict[str, Any]:
+    """Pair host and device samples and compute every figure (pure; arrays in seconds).
+
+    host: cmd_seq, cmd_t (t_host), cmd_t_ret (put returned), st_seq, st_t_rx, ping_t_send,
+    pong_seq, pong_t_rx, pong_t_dev. dev: the series of :mod:`pi_thimble.latency`.
+    clock: "shared" (one clock) or "estimated" (map device times with the ping-pong fit).
+    """
+    from pi_thimble.latency import FLAG_CHANGED, FLAG_HELD, FLAG_PERIOD, FLAG_WRITTEN
+
+    # --- raw Zenoh round trips
+    ping_sent = host["ping_t_send"]
+    pseq = host["pong_seq"].astype(np.int64)
+    valid = (pseq >= 0) & (pseq < ping_sent.size)
+    pseq = pseq[valid]
+    t_send = ping_sent[pseq]
+    t_recv = host["pong_t_rx"][valid]
+    t_pdev = host["pong_t_dev"][valid]
+    rtt = t_recv - t_send
+    fit_check = (estimate_offset(t_send, t_pdev, t_recv) if pseq.size
+                 else ZERO_OFFSET)
+    fit = fit_check if clock == "estimated" else ZERO_OFFSET
+
+    def h(t_dev: np.ndarray) -> np.ndarray:
+        return fit.to_host(t_dev) if clock == "estimated" else np.asarray(t_dev, dtype=float)
+
+    # --- commands
+    ih, idv = pair_by_seq(host["cmd_seq"], dev["cmd_seq"])
+    flags = dev["cmd_flags"][idv].astype(np.int64)
+    written = (flags & FLAG_WRITTEN) != 0
+    t_host = host["cmd_t"][ih]
+    cmd = {k: dev[f"cmd_{k}"][idv] for k in ("t_cb", "t_lock", "t_ik0", "t_ik1", "t_drv",
+                                              "t_chip", "t_applied")}
+    t_chip_h = h(cmd["t_chip"])
+    cmd_lat = (t_chip_h - t_host)[written]
+    w = written
+    cmd_stages = {
+        "host_put_call": _st(host["cmd_t_ret"][ih][w] - t_host[w]),
+        "host_stamp_to_device_callback": _st(h(cmd["t_cb"])[w] - t_host[w]),
+        "device_callback_to_lock": _st(cmd["t_lock"][w] - cmd["t_cb"][w]),
+        "lock_to_ik_start": _st(cmd["t_ik0"][w] - cmd["t_lock"][w]),
+        "ik_and_pulse_limits": _st(cmd["t_ik1"][w] - cmd["t_ik0"][w]),
+        "ik_end_to_driver_return": _st(cmd["t_drv"][w] - cmd["t_ik1"][w]),
+        "chip_stamp_minus_driver_return": _st(cmd["t_chip"][w] - cmd["t_drv"][w]),
+        "chip_to_on_command_applied": _st(cmd["t_applied"][w] - cmd["t_chip"][w]),
+    }
+    # --- states
+    sflags = dev["st_flags"].astype(np.int64)
+    period = (sflags & FLAG_PERIOD) != 0
+    dseq = dev["st_seq"][period].astype(np.int64)
+    jh, jd = pair_by_seq(host["st_seq"], dseq)
+    st = {k: dev[f"st_{k}"][period][jd] for k in ("t_device", "t_conv", "t_adc", "t_put",
+                                                   "t_put_ret")}
+    t_rx = host["st_t_rx"][jh]
+    st_lat = t_rx - h(st["t_device"])
+    st_stages = {
+        "period_start_to_adc_conversion": _st(st["t_conv"] - st["t_device"]),
+        "period_start_to_adc_read_done": _st(st["t_adc"] - st["t_device"]),
+        "adc_read_done_to_put": _st(st["t_put"] - st["t_adc"]),
+        "device_put_call": _st(st["t_put_ret"] - st["t_put"]),
+        "device_put_to_host_callback": _st(t_rx - h(st["t_put"])),
+        "adc_conversion_to_host_callback": _st(t_rx - h(st["t_conv"])),
+    }
+    host_max_seq = int(host["st_seq"].max()) if host["st_seq"].size else -1
+    st_expected = int(np.count_nonzero(dseq <= host_max_seq))
+    hseq = np.unique(host["st_seq"].astype(np.int64))
+    gaps = int(np.count_nonzero(np.diff(hseq) > 1)) if hseq.size > 1 else 0
+
+    s_state, s_cmd, s_rtt = summary_us(st_lat), summary_us(cmd_lat), summary_us(rtt)
+    ratio_state = overhead_ratio(float(s_state["p50"]), float(s_rtt["p50"]))
+    ratio_cmd = overhead_ratio(float(s_cmd["p50"]), float(s_rtt["p50"]))
+    ratios = [x for x in (ratio_state, ratio_cmd) if math.isfinite(x)]
+    n_sent = int(host["cmd_seq"].size)
+    r: dict[str, Any] = {
+        "state_latency_us_p50": s_state["p50"], "state_latency_us_p99": s_state["p99"],
+        "state_latency_us_max": s_state["max"],
+        "cmd_latency_us_p50": s_cmd["p50"], "cmd_latency_us_p99": s_cmd["p99"],
+        "cmd_latency_us_max": s_cmd["max"],
+        "zenoh_rtt_us_p50": s_rtt["p50"], "zenoh_rtt_us_p99": s_rtt["p99"],
+        "zenoh_rtt_us_max": s_rtt["max"],
+        "zenoh_one_way_us_p50": round(0.5 * float(s_rtt["p50"]), 1),
+        "overhead_ratio": round(max(ratios), 3) if ratios else math.nan,
+        "state_overhead_ratio": round(ratio_state, 3),
+        "cmd_overhead_ratio": round(ratio_cmd, 3),
+        "state_samples": s_state["n"], "cmd_samples": s_cmd["n"], "zenoh_rtt_samples": s_rtt["n"],
+        "states_expected": st_expected, "states_lost": st_expected - int(jh.size),
+        "state_seq_gaps": gaps,
+        "states_not_period": int(np.count_nonzero(~period)),
+        "commands_sent": n_sent, "commands_applied": int(ih.size),
+        "commands_lost": n_sent - int(ih.size),
+        "commands_not_written": int(np.count_nonzero(~written)),
+        "commands_held_back": int(np.count_nonzero((flags & FLAG_HELD) != 0)),
+        "commands_pwm_registers_changed": int(np.count_nonzero((flags & FLAG_CHANGED) != 0)),
+        "pings_sent": int(ping_sent.size), "pongs_received": int(pseq.size),
+        "pings_lost": int(ping_sent.size) - int(pseq.size),
+        "seconds": round(float(seconds), 3), "rate_hz": float(rate_hz),
+        "clock": clock,
+        "clock_offset_us": round(fit.a * 1e6, 1),
+        "clock_drift_ppm": round(fit.b * 1e6, 3),
+        "clock_offset_check_us": round(fit_check.a * 1e6, 1),
+        "clock_offset_check_bound_us": round(0.5 * fit_check.rtt_min * 1e6, 1),
+        "stages_cmd_us": cmd_stages,
+        "stages_state_us": st_stages,
+    }
+    r["goals"] = evaluate_goals(r)
+    r["device"] = meta
+    return r
+
+
+# ----------------------------------------------------------------------------- processes
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def start_device(endpoint: str, rate_hz: float, prefix: str, hardware: str,
+                 config: str | None) -> subprocess.Popen[str]:
+    """The device process (:mod:`pi_thimble.latency`) listening on ``endpoint``."""
+    cmd = [sys.executable, "-m", "pi_thimble.latency", "--listen", endpoint,
+           "--rate", repr(float(rate_hz)), "--prefix", prefix, "--hardware", hardware]
+    if config:
+        cmd += ["--config", config]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def stop_device(proc: subprocess.Popen[str] | None, timeout: float = 10.0) -> str:
+    """SIGTERM (the device ramps to its safe pose and exits), then SIGKILL; returns stderr."""
+    if proc is None:
+        return ""
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        _, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+    return err or ""
+
+
+class _HostSide:
+    """The host's Zenoh session: the thimble link (host role), the ping publisher and the
+    pong subscriber; receive callbacks append to arrays (no locks on the hot path: one
+    callback thread per entity appends, the main thread reads after the run)."""
+
+    def __init__(self, endpoint: str, prefix: str, device_id: int) -> None:
+        import zenoh
+        from pi_thimble.latency import PONG, bench_key
+        from pi_thimble.links.zenoh_link import ZenohLink
+        from pi_thimble.protocol import State
+        from pi_thimble.zenoh_config import make_config
+
+        self._state_cls = State
+        self._pong = PONG
+        self.clock = time.monotonic
+        self.session = zenoh.open(make_config(mode="peer", connect=[endpoint]))
+        self.recording = False
+        self.st_seq, self.st_t = array("q"), array("d")
+        self.pong_seq, self.pong_t, self.pong_dev = array("q"), array("d"), array("d")
+        self.any_state = threading.Event()
+        self.any_pong = threading.Event()
+        self.prefix, self.device_id = prefix, device_id
+        self.link = ZenohLink(self.session, prefix=prefix, role="host", device_id=device_id,
+                              on_message=self._on_state)
+        self.ping_pub = self.session.declare_publisher(
+            bench_key(prefix, device_id, "ping"), priority=zenoh.Priority.REAL_TIME,
+            congestion_control=zenoh.CongestionControl.DROP, express=True)
+        self.pong_sub = self.session.declare_subscriber(bench_key(prefix, device_id, "pong"),
+                                                        self._on_pong)
+
+    def _on_state(self, msg: Any) -> None:
+        t = self.clock()
+        if type(msg) is self._state_cls:
+            self.any_state.set()
+            if self.recording:
+                self.st_seq.append(msg.seq)
+                self.st_t.append(t)
+
+    def _on_pong(self, sample: Any) -> None:
+        t = self.clock()
+        try:
+            seq, _t_host, t_dev = self._pong.unpack(sample.payload.to_bytes())
+        except Exception:
+            log.exception("bad pong")
+            return
+        self.any_pong.set()
+        if self.recording:
+            self.pong_seq.append(seq)
+            self.pong_t.append(t)
+            self.pong_dev.append(t_dev)
+
+    def query(self, what: bytes, timeout: float) -> bytes:
+        from pi_thimble.latency import bench_key
+
+        replies = self.session.get(bench_key(self.prefix, self.device_id, "samples"),
+                                   payload=what, timeout=timeout)
+        for reply in replies:
+            if reply.ok is not None:
+                return bytes(reply.ok.payload.to_bytes())
+            log.warning("samples query answered with an error: %s",
+                        reply.err.payload.to_string() if reply.err else "?")
+        raise LatencyBenchError(f"the device did not answer the samples query {what!r} "
+                                f"within {timeout} s")
+
+    def close(self) -> None:
+        for e in (self.pong_sub, self.ping_pub):
+            try:
+                e.undeclare()
+            except Exception:
+                log.debug("undeclare failed", exc_info=True)
+        self.link.close()
+        try:
+            self.session.close()
+        except Exception:
+            log.debug("session close failed", exc_info=True)
+
+
+def _send_loop(hs: _HostSide, seconds: float, rate_hz: float, k0: int, seq0: int,
+               record: bool) -> tuple[int, int, dict[str, array]]:
+    """Slots of (1 + SWEEP)/rate: a command at the slot start, a ping half a slot later."""
+    from pi_thimble.latency import PING
+    from pi_thimble.protocol import Command
+
+    clock = hs.clock
+    slot = (1.0 + SWEEP) / rate_hz
+    cmd_seq, cmd_t, cmd_ret, ping_t = array("q"), array("d"), array("d"), array("d")
+    link, ping_pub, dev = hs.link, hs.ping_pub, hs.device_id
+    pack = PING.pack
+    t0 = clock()
+    k = k0
+    seq = seq0
+    n_ping = 0
+    t_next = t0
+    while True:
+        now = clock()
+        if now - t0 >= seconds:
+            break
+        if t_next > now:
+            time.sleep(t_next - now)
+        a, b, d = command_pose(k)
+        t = clock()
+        link.send(Command(device_id=dev, seq=seq, t_host=t, alpha=a, beta=b, d=d, ttl=0.2))
+        t_ret = clock()
+        if record:
+            cmd_seq.append(seq)
+            cmd_t.append(t)
+            cmd_ret.append(t_ret)
+        seq += 1
+        k += 1
+        t_ping = t_next + 0.5 * slot
+        now = clock()
+        if t_ping > now:
+            time.sleep(t_ping - now)
+        tp = clock()
+        ping_pub.put(pack(n_ping if record else (1 << 62) + n_ping, tp))
+        if record:
+            ping_t.append(tp)
+        n_ping += 1
+        t_next += slot
+        if t_next < clock() - slot:  # fell behind (machine busy): do not burst to catch up
+            t_next = clock()
+    return k, seq, {"cmd_seq": cmd_seq, "cmd_t": cmd_t, "cmd_t_ret": cmd_ret,
+                    "ping_t_send": ping_t}
+
+
+def run_latency(seconds: float = 10.0, rate_hz: float = 100.0, *, connect: str | None = None,
+                hardware: str = "emulated", config: str | None = None,
+                prefix: str = DEFAULT_PREFIX, device_id: int = 1, warmup_s: float = 1.5,
+                start_timeout_s: float = 30.0) -> dict[str, Any]:
+    """Run the benchmark once; return the figures (see the module docstring).
+
+    connect: a device already running ``python -m pi_thimble.latency`` elsewhere (its clock
+    is then estimated); None starts one over the emulator on a free loopback port.
+    """
+    from pi_thimble.latency import decode_samples
+
+    if not (seconds > 0 and math.isfinite(seconds)):
+        raise LatencyBenchError(f"seconds = {seconds!r}: allowed > 0")
+    if not (1.0 <= rate_hz <= 500.0):
+        raise LatencyBenchError(f"rate = {rate_hz!r} Hz: allowed 1..500 (device loop 10..500)")
+    proc: subprocess.Popen[str] | None = None
+    hs: _HostSide | None = None
+    err = ""
+    clock = "estimated" if connect else "shared"
+    try:
+        if connect is None:
+            endpoint = f"tcp/127.0.0.1:{free_port()}"
+            proc = start_device(endpoint, rate_hz, prefix, hardware, config)
+        else:
+            endpoint = connect
+        hs = _HostSide(endpoint, prefix, device_id)
+        deadline = time.monotonic() + start_timeout_s
+        k, seq = 0, int(time.time() * 1000) % (1 << 31)
+        while not (hs.any_state.is_set() and hs.any_pong.is_set()):
+            if proc is not None and proc.poll() is not None:
+                raise LatencyBenchError(f"the device process exited with {proc.returncode}")
+            if time.monotonic() > deadline:
+                raise LatencyBenchError(f"no State or pong from the device at {endpoint} "
+                                        f"within {start_timeout_s} s")
+            k, seq, _ = _send_loop(hs, 0.1, rate_hz, k, seq, record=False)
+        k, seq, _ = _send_loop(hs, warmup_s, rate_hz, k, seq, record=False)
+        meta0 = json.loads(hs.query(b"reset", timeout=10.0) or b"{}")
+        hs.recording = True
+        gc.collect()
+        gc.freeze()
+        t_start = time.monotonic()
+        k, seq, sent = _send_loop(hs, seconds, rate_hz, k, seq, record=True)
+        wall = time.monotonic() - t_start
+        time.sleep(0.005)  # the last command and pong arrive; the watchdog (50 ms) not yet
+        raw = hs.query(b"fetch", timeout=60.0)
+        hs.recording = False
+        meta, series = decode_samples(raw)
+        host = {k_: np.frombuffer(v, dtype=np.float64 if v.typecode == "d" else np.int64)
+                for k_, v in sent.items()}
+        host["st_seq"] = np.frombuffer(hs.st_seq, dtype=np.int64).copy()
+        host["st_t_rx"] = np.frombuffer(hs.st_t, dtype=np.float64).copy()
+        host["pong_seq"] = np.frombuffer(hs.pong_seq, dtype=np.int64).copy()
+        host["pong_t_rx"] = np.frombuffer(hs.pong_t, dtype=np.float64).copy()
+        host["pong_t_dev"] = np.frombuffer(hs.pong_dev, dtype=np.float64).copy()
+        n = min(host["st_seq"].size, host["st_t_rx"].size)  # a callback may be mid-append
+        host["st_seq"], host["st_t_rx"] = host["st_seq"][:n], host["st_t_rx"][:n]
+        n = min(host["pong_seq"].size, host["pong_t_rx"].size, host["pong_t_dev"].size)
+        for key in ("pong_seq", "pong_t_rx", "pong_t_dev"):
+            host[key] = host[key][:n]
+        dev = {k_: np.frombuffer(v, dtype=np.float64 if v.typecode == "d" else
+                                 (np.int8 if v.typecode == "b" else np.int64))
+               for k_, v in series.items()}
+        meta = _window_meta(meta0, meta)
+        result = analyse(host, dev, meta, clock, wall, rate_hz)
+    finally:
+        gc.unfreeze()
+        if hs is not None:
+            hs.close()
+        err = stop_device(proc)
+        _join_zenoh_threads()
+    result["host_command_rate_hz"] = round(rate_hz / (1.0 + SWEEP), 3)
+    result["endpoint"] = endpoint
+    result["clock_note"] = (
+        "device and host on one machine: time.monotonic() is CLOCK_MONOTONIC, one clock for "
+        "both processes; no offset applied" if clock == "shared" else
+        "device on another machine: device times mapped to the host clock by the ping-pong "
+        "fit (min-RTT sample per 5 s window, line through them); error <= half the minimum "
+        "round trip")
+    result["machine"] = {"cpus": os.cpu_count(), "loadavg_1min": round(os.getloadavg()[0], 2),
+                         "python": sys.version.split()[0]}
+    if err.strip():
+        log.debug("device stderr:\n%s", err)
+    return result
+
+
+def _window_meta(m0: dict[str, Any], m1: dict[str, Any]) -> dict[str, Any]:
+    """The device's counters over the measurement window (fetch minus reset)."""
+    out = dict(m1)
+    for key in ("periods", "overruns", "commands_applied", "rejected", "watchdog_trips",
+                "faults", "pings"):
+        if isinstance(m1.get(key), int) and isinstance(m0.get(key), int):
+            out[key] = m1[key] - m0[key]
+    out.pop("t_device_now", None)
+    return out
+
+
+def _join_zenoh_threads(timeout: float = 2.0) -> None:
+    me = threading.current_thread()
+    deadline = time.monotonic() + timeout
+    for t in threading.enumerate():
+        if t is not me and "pyo3" in t.name:
+            t.join(max(0.0, deadline - time.monotonic()))
+
+
+# ----------------------------------------------------------------------------- output
+
+
+def format_table(r: dict[str, Any]) -> str:
+    """A readable summary of one result."""
+    lines = [f"latency over {r['seconds']:.1f} s, device loop {r['rate_hz']:g} Hz "
+             f"(commands {r['host_command_rate_hz']:g} Hz), clock {r['clock']}",
+             f"{'':24} {'p50 µs':>9} {'p99 µs':>9} {'max µs':>9} {'samples':>8}"]
+    for name, key, n in (("state (FSR→host)", "state_latency", "state_samples"),
+                         ("command (host→chip)", "cmd_latency", "cmd_samples")):
+        lines.append(f"{name:24} {r[key + '_us_p50']:>9.1f} {r[key + '_us_p99']:>9.1f} "
+                     f"{r[key + '_us_max']:>9.1f} {r[n]:>8}")
+    lines.append(f"{'zenoh round trip':24} {r['zenoh_rtt_us_p50']:>9.1f} "
+                 f"{r['zenoh_rtt_us_p99']:>9.1f} {r['zenoh_rtt_us_max']:>9.1f} "
+                 f"{r['zenoh_rtt_samples']:>8}")
+    lines.append(f"overhead_ratio {r['overhead_ratio']:.2f} (state {r['state_overhead_ratio']:.2f}"
+                 f", command {r['cmd_overhead_ratio']:.2f}; one-way p50 / half the RTT p50)")
+    lines.append(f"lost: states {r['states_lost']}, commands {r['commands_lost']}, pings "
+                 f"{r['pings_lost']}; commands not written {r['commands_not_written']}, held "
+                 f"back {r['commands_held_back']}")
+    for title, key in (("command stages", "stages_cmd_us"), ("state stages", "stages_state_us")):
+        lines.append(f"{title} (p50 / p99 µs):")
+        for name, s in r[key].items():
+            lines.append(f"  {name:34} {s['p50']:>8.1f} {s['p99']:>8.1f}")
+    g = r["goals"]
+    lines.append("goals: " + ", ".join(f"{k}={'yes' if v else 'NO'}" for k, v in g.items()))
+    lines.append(f"clock: {r['clock_note']}")
+    return "\n".join(lines)
