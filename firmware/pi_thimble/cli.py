@@ -79,7 +79,9 @@ def open_links(cfg: Config, args: argparse.Namespace | None, service: Any) -> li
             if isinstance(lc, ZenohLinkConfig):
                 from pi_thimble.links.zenoh_link import ZenohLink
 
-                zc = zenoh_config.config_from(args if first_zenoh else None, _zenoh_section(lc))
+                section = {**_zenoh_section(lc),  # + mutual TLS and the device's ACL
+                           **zenoh_config.device_section(lc, cfg.device.id)}
+                zc = zenoh_config.config_from(args if first_zenoh else None, section)
                 first_zenoh = False
                 link = ZenohLink(zc, prefix=lc.prefix, role="device", device_id=cfg.device.id)
             elif isinstance(lc, SerialLinkConfig):

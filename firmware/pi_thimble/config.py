@@ -70,6 +70,24 @@ class SafetySection:
 
 
 @dataclass(frozen=True)
+class TlsSection:
+    """``[links.tls]``: this thimble's mutual-TLS identity (PEM files; docs/security.md)."""
+
+    ca: str = "/etc/pi-thimble/tls/ca.pem"  #: the project CA certificate
+    cert: str = "/etc/pi-thimble/tls/cert.pem"  #: this thimble's certificate
+    key: str = "/etc/pi-thimble/tls/key.pem"  #: its private key (mode 0600)
+    verify_name: bool = True  #: check a server's certificate SAN when connecting
+
+
+@dataclass(frozen=True)
+class AclSection:
+    """``[links.acl]``: Zenoh access control on the device's own session."""
+
+    enabled: bool = True  #: with mutual TLS: only ``command_from`` may put commands
+    command_from: tuple[str, ...] = ("pt-host",)  #: certificate CNs allowed to command
+
+
+@dataclass(frozen=True)
 class ZenohLinkConfig:
     """A Zenoh link (keys ``<prefix>/thimble/<id>/...``)."""
 
@@ -79,6 +97,10 @@ class ZenohLinkConfig:
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)  #: endpoints to listen on
     prefix: str = "pt"  #: key-expression prefix (pi_thimble.links.zenoh_link.DEFAULT_PREFIX)
     multicast_scouting: bool = False  #: keep off: explicit endpoints only
+    #: "mtls" (mutual TLS + ACL, tls/ endpoints) or "none" (plain; loopback, or explicit)
+    security: Literal["mtls", "none"] = "none"
+    tls: TlsSection | None = None  #: the identity's files (security = "mtls")
+    acl: AclSection = field(default_factory=AclSection)
 
 
 @dataclass(frozen=True)
@@ -338,7 +360,7 @@ def _endpoint_ok(s: str) -> bool:
     return bool(_ENDPOINT_RE.match(s))
 
 
-def _link(t: _Table) -> LinkConfig:
+def _link(t: _Table, base_dir: Path | None = None) -> LinkConfig:
     kind = t.choice("type", "zenoh", ("zenoh", "serial", "can"))
     out: LinkConfig
     if kind == "zenoh":
@@ -348,12 +370,18 @@ def _link(t: _Table) -> LinkConfig:
         if any(c in prefix for c in "*$#? ") or prefix.startswith("/") or prefix.endswith("/"):
             raise ConfigError(t.name("prefix"), prefix,
                               "a key expression without wildcards or leading/trailing '/'")
+        connect = t.str_list("connect", d.connect, _endpoint_ok, allowed)
+        listen = t.str_list("listen", d.listen, _endpoint_ok, allowed)
+        security, tls, acl = _link_security(t, (*connect, *listen), base_dir)
         out = ZenohLinkConfig(
             mode=t.choice("mode", d.mode, ("peer", "client", "router")),
-            connect=t.str_list("connect", d.connect, _endpoint_ok, allowed),
-            listen=t.str_list("listen", d.listen, _endpoint_ok, allowed),
+            connect=connect,
+            listen=listen,
             prefix=prefix,
             multicast_scouting=t.boolean("multicast_scouting", d.multicast_scouting),
+            security=security,
+            tls=tls,
+            acl=acl,
         )
         if out.mode == "client" and not out.connect:
             raise ConfigError(t.name("connect"), [], "at least one endpoint in client mode")
@@ -370,12 +398,76 @@ def _link(t: _Table) -> LinkConfig:
     return out
 
 
-def _links(raw: Any) -> tuple[LinkConfig, ...]:
+def _link_security(t: _Table, endpoints: tuple[str, ...], base_dir: Path | None
+                   ) -> tuple[Any, TlsSection | None, AclSection]:
+    """``security``, ``[links.tls]`` and ``[links.acl]`` of a Zenoh link (docs/security.md).
+
+    security defaults to "mtls" when a ``[links.tls]`` table is given, to "none" when every
+    endpoint is on loopback; a non-loopback endpoint needs one of them explicitly. "mtls"
+    needs the table and tls/ (or quic/) endpoints only; "none" off loopback logs a loud
+    WARNING (every load: `pi-thimble run` and `pi-thimble check`).
+    """
+    from pi_thimble import security as sec
+
+    has_tls = t.has("tls")
+    raw = t.raw("security", None)
+    if raw is None:
+        exposed = sec.unauthenticated_exposure(endpoints, tls=False)
+        if not has_tls and exposed:
+            raise ConfigError(t.name("security"), None,
+                              f"'mtls' (with [links.tls]) or 'none' set explicitly for the "
+                              f"non-loopback endpoint {exposed[0]}")
+        raw = "mtls" if has_tls else "none"
+    if raw not in sec.SECURITY_MODES:
+        raise ConfigError(t.name("security"), raw, " | ".join(repr(m) for m in sec.SECURITY_MODES))
+    tls: TlsSection | None = None
+    if has_tls:
+        tt = t.sub("tls")
+        d = TlsSection()
+
+        def path(key: str, default: str) -> str:
+            v = tt.string(key, default, allow_empty=False)
+            p = Path(os.path.expandvars(v)).expanduser()
+            return str(base_dir / p if not p.is_absolute() and base_dir is not None else p)
+
+        tls = TlsSection(ca=path("ca", d.ca), cert=path("cert", d.cert), key=path("key", d.key),
+                         verify_name=tt.boolean("verify_name", d.verify_name))
+        tt.finish()
+    at = t.sub("acl")
+    da = AclSection()
+    cns = at.str_list("command_from", da.command_from, lambda x: bool(x.strip()),
+                      "a list of certificate common names, e.g. ['pt-host']")
+    acl = AclSection(enabled=at.boolean("enabled", da.enabled), command_from=cns)
+    at.finish()
+    if raw == "mtls":
+        if tls is None:
+            raise ConfigError(t.name("tls"), None, "a [links.tls] table (ca, cert, key) with "
+                              "security = 'mtls'")
+        plain = sec.plain_endpoints(endpoints)
+        if plain:
+            raise ConfigError(t.name("listen" if plain[0] not in t.raw("connect", []) else
+                                     "connect"), plain[0],
+                              "tls/<host>:<port> endpoints with security = 'mtls'")
+        if acl.enabled and not acl.command_from:
+            raise ConfigError(t.name("acl.command_from"), [], "at least one host CN")
+    else:
+        if tls is not None:
+            raise ConfigError(t.name("security"), raw, "'mtls' when [links.tls] is given")
+        tls_eps = [e for e in endpoints if not sec.plain_endpoints([e])]
+        if tls_eps:
+            raise ConfigError(t.name("security"), raw,
+                              f"'mtls' with [links.tls] for the TLS endpoint {tls_eps[0]}")
+        sec.warn_unauthenticated(sec.unauthenticated_exposure(endpoints, tls=False),
+                                 f"the device's Zenoh link ({t.path})")
+    return raw, tls, acl
+
+
+def _links(raw: Any, base_dir: Path | None = None) -> tuple[LinkConfig, ...]:
     if raw is None:
         return (ZenohLinkConfig(),)
     if not isinstance(raw, list) or not raw:
         raise ConfigError("links", raw, "a non-empty array of tables ([[links]])")
-    out = tuple(_link(_Table(item, f"links[{i}]")) for i, item in enumerate(raw))
+    out = tuple(_link(_Table(item, f"links[{i}]"), base_dir) for i, item in enumerate(raw))
     return out
 
 
@@ -534,7 +626,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: Path | None = None,
     device = _device(top.sub("device"))
     rates = _rates(top.sub("rates"))
     safety = _safety(top.sub("safety"), rates.loop_hz)
-    links = _links(top.raw("links", None))
+    links = _links(top.raw("links", None), base_dir)
     hardware = _hardware(top.sub("hardware"))
     geometry = _geometry(top.sub("geometry"))
     limits = _limits(top.sub("limits"))
