@@ -40,9 +40,15 @@ def free_port() -> int:
 
 def service_toml(port: int, tmp: Path, *, device_id: int = 3, loop_hz: float = 100.0,
                  watchdog_s: float = 0.05, force_cap_n: float = 1.8, seed: int = 7,
-                 extra: str = "") -> str:
+                 extra: str = "", prefix: str = PREFIX, mode: str = "peer",
+                 connect: tuple[str, ...] = (), listen: bool = True,
+                 safe_ramp_s: float = 0.04, calibration_path: Path | None = None) -> str:
+    """The device config of one emulated service. ``listen``: listen on ``port`` (a client
+    cannot); ``connect``: endpoints to connect to (a router)."""
+    cal = calibration_path if calibration_path is not None else tmp / "calibration.json"
+    lis = json.dumps([f"tcp/127.0.0.1:{port}"] if listen and mode != "client" else [])
     return f"""
-calibration_path = "{tmp / 'calibration.json'}"
+calibration_path = "{cal}"
 [device]
 id = {device_id}
 name = "hil"
@@ -50,12 +56,14 @@ name = "hil"
 loop_hz = {loop_hz}
 [safety]
 watchdog_s = {watchdog_s}
+safe_ramp_s = {safe_ramp_s}
 retry_backoff_s = [0.05, 0.1, 0.2]
 [[links]]
 type = "zenoh"
-mode = "peer"
-listen = ["tcp/127.0.0.1:{port}"]
-prefix = "{PREFIX}"
+mode = "{mode}"
+listen = {lis}
+connect = {json.dumps(list(connect))}
+prefix = "{prefix}"
 [hardware]
 backend = "emulated"
 [hardware.emulator]
@@ -121,19 +129,47 @@ class Service:
                 self.proc.wait(5.0)
         return int(self.proc.returncode)
 
+    def kill(self) -> float:
+        """SIGKILL (a crashed Pi: no safe-pose ramp); returns the monotonic time of the kill."""
+        t = time.monotonic()
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(10.0)
+        return t
+
+    def restart(self) -> float:
+        """Start the same service again (same config: device id, endpoint, files) after it
+        stopped; returns the monotonic time of the start."""
+        if self.proc.poll() is None:
+            raise AssertionError("restart() of a service that is still running")
+        t = time.monotonic()
+        self.proc = _spawn_service(self.tmp / "device.toml", self.log_path)
+        return t
+
+    def applied_commands(self) -> int | None:
+        """Commands applied, from the service's own exit log line (after stop())."""
+        import re
+
+        m = re.findall(r"(\d+) commands applied", self.log())
+        return int(m[-1]) if m else None
+
+
+def _spawn_service(cfg: Path, log_path: Path) -> subprocess.Popen[bytes]:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    with open(log_path, "ab") as logf:
+        return subprocess.Popen(
+            [sys.executable, "-m", "pi_thimble.cli", "run", "--hardware", "emulated",
+             "--config", str(cfg)],
+            stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+
 
 def start_service(tmp: Path, **kw: Any) -> Service:
-    port = _free_port()
+    port = kw.pop("port", None) or _free_port()
     tmp.mkdir(parents=True, exist_ok=True)
     cfg = tmp / "device.toml"
     cfg.write_text(service_toml(port, tmp, **kw))
     log_path = tmp / "service.log"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    with open(log_path, "wb") as logf:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "pi_thimble.cli", "run", "--hardware", "emulated",
-             "--config", str(cfg)],
-            stdout=logf, stderr=subprocess.STDOUT, env=env)
+    proc = _spawn_service(cfg, log_path)
     return Service(proc, f"tcp/127.0.0.1:{port}", tmp, kw.get("device_id", 3), log_path)
 
 
@@ -278,3 +314,391 @@ class Commander:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
+
+
+# ============================================================================ issue 7: the suite
+#
+# Real processes only: device services (above), `thimble-host run` (the host, MuJoCo team),
+# `thimble-host router`, `python -m sim.faultlink`; an independent Zenoh observer in the test.
+# THIMBLE_HIL=pi points the "thumb" at a real thimble on a Pi (THIMBLE_HIL_ENDPOINT,
+# THIMBLE_HIL_DEVICE, THIMBLE_HIL_PREFIX); see hil_tests/README.md.
+
+HIL_TARGET = os.environ.get("THIMBLE_HIL", "emulator").strip().lower() or "emulator"
+ON_PI = HIL_TARGET == "pi"
+#: the Zenoh prefix of the team's thimbles (a real Pi runs the shipped default "pt")
+TEAM_PREFIX = os.environ.get("THIMBLE_HIL_PREFIX", "pt" if ON_PI else PREFIX)
+#: HIL service config of the team's emulated thimbles: watchdog 50 ms (the default) and a
+#: 20 ms safe ramp, so that SAFE and the safe pose are reached within 50 + 20 ms (+ one 10 ms
+#: period before the State that shows it) of the last command: within 100 ms (DESIGN §4)
+TEAM_WATCHDOG_S = 0.05
+TEAM_SAFE_RAMP_S = 0.02
+PULSE_LIMITS_US = (1000.0, 2000.0)  # [limits] pulse_min_us, pulse_max_us (defaults)
+
+
+def pi_skip(reason: str) -> None:
+    """Skip on a real Pi with the reason (the check needs the emulator's internals)."""
+    if ON_PI:
+        pytest.skip(f"THIMBLE_HIL=pi: {reason}")
+
+
+@dataclass
+class Thimble:
+    """One thimble of the team: name (operator finger), device id, endpoint, and its
+    emulated service (None for a real one on a Pi)."""
+
+    name: str
+    device_id: int
+    endpoint: str
+    service: Service | None = None
+
+    @property
+    def emulated(self) -> bool:
+        return self.service is not None
+
+
+def _calibrate(cfgs: list[Path]) -> None:
+    """`pi-thimble calibrate --non-interactive` for each config, all at once (as
+    ThimbleServices does: the emulated FSRs get a lab calibration)."""
+    procs = [subprocess.Popen([sys.executable, "-m", "pi_thimble.cli", "calibrate", "--config",
+                               str(c), "--hardware", "emulated", "--non-interactive"],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              stdin=subprocess.DEVNULL) for c in cfgs]
+    for p in procs:
+        try:
+            out, _ = p.communicate(timeout=60.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.communicate()
+            raise AssertionError("calibration timed out") from None
+        assert p.returncode == 0, out.decode(errors="replace")
+
+
+@pytest.fixture
+def team_factory(tmp_path: Path) -> Iterator[Callable[..., list[Thimble]]]:
+    """start(**service config) → [thumb, index] thimbles, running and calibrated.
+
+    On the emulator both are services started here (ids 1 and 2); with THIMBLE_HIL=pi the
+    thumb is the real thimble and the index an emulated one. Every service started is stopped
+    at the end (also those restarted by the test)."""
+    started: list[Service] = []
+
+    def start(**kw: Any) -> list[Thimble]:
+        kw = {"watchdog_s": TEAM_WATCHDOG_S, "safe_ramp_s": TEAM_SAFE_RAMP_S,
+              "prefix": TEAM_PREFIX, "force_cap_n": 4.0, **kw}
+        if ON_PI:
+            ep = os.environ.get("THIMBLE_HIL_ENDPOINT", "")
+            if not ep:
+                pytest.fail("THIMBLE_HIL=pi needs THIMBLE_HIL_ENDPOINT=tcp/<pi>:7447")
+            dev = int(os.environ.get("THIMBLE_HIL_DEVICE", "1"))
+            wanted = [("index", dev + 1 if dev < 0xFFFF else dev - 1)]
+            team = [Thimble("thumb", dev, ep)]
+        else:
+            wanted = [("thumb", 1), ("index", 2)]
+            team = []
+        cfgs = []
+        for name, ident in wanted:
+            d = tmp_path / f"{name}"
+            d.mkdir(parents=True, exist_ok=True)
+            port = _free_port()
+            cfg = d / "device.toml"
+            cfg.write_text(service_toml(port, d, device_id=ident, seed=10 + ident, **kw))
+            cfgs.append((name, ident, port, d, cfg))
+        _calibrate([c[4] for c in cfgs])
+        for name, ident, port, d, cfg in cfgs:
+            svc = Service(_spawn_service(cfg, d / "service.log"), f"tcp/127.0.0.1:{port}", d,
+                          ident, d / "service.log")
+            started.append(svc)
+            team.append(Thimble(name, ident, svc.endpoint, svc))
+        return sorted(team, key=lambda t: t.name != "thumb")
+
+    try:
+        yield start
+    finally:
+        for s in started:
+            s.stop()
+
+
+class Observer:
+    """An independent Zenoh session that records every State under ``<prefix>/thimble/*``
+    with its arrival time (host monotonic), decoded; it never publishes."""
+
+    def __init__(self, connect: list[str], prefix: str = TEAM_PREFIX,
+                 mode: str = "peer") -> None:
+        import zenoh
+        from pi_thimble.zenoh_config import make_config
+
+        self.lock = threading.Lock()
+        self.states: dict[int, list[tuple[float, State]]] = {}
+        self.bad = 0
+        self.session = zenoh.open(make_config(mode=mode, connect=connect))
+        self.sub = self.session.declare_subscriber(f"{prefix}/thimble/*/state", self._on)
+
+    def _on(self, sample: Any) -> None:
+        from pi_thimble.protocol import ProtocolError, decode
+
+        t = time.monotonic()
+        try:
+            st = decode(sample.payload.to_bytes())
+        except ProtocolError:
+            self.bad += 1
+            return
+        if isinstance(st, State):
+            with self.lock:
+                self.states.setdefault(st.device_id, []).append((t, st))
+
+    def of(self, device_id: int, since: float | None = None) -> list[tuple[float, State]]:
+        with self.lock:
+            xs = list(self.states.get(device_id, ()))
+        return xs if since is None else [x for x in xs if x[0] >= since]
+
+    def wait_for(self, device_id: int, pred: Callable[[State], bool], timeout: float,
+                 since: float | None = None) -> tuple[float, State]:
+        """The first (t_rx, State) of the device (arrived after ``since``) with pred."""
+        deadline = time.monotonic() + timeout
+        i = 0
+        while True:
+            xs = self.of(device_id)
+            for t, st in xs[i:]:
+                if (since is None or t >= since) and pred(st):
+                    return t, st
+            i = len(xs)
+            if time.monotonic() > deadline:
+                last = xs[-1][1] if xs else None
+                raise AssertionError(f"device {device_id}: no matching State within "
+                                     f"{timeout} s; last: {last}")
+            time.sleep(0.005)
+
+    def close(self) -> None:
+        for x in (self.sub, self.session):
+            try:
+                (x.undeclare if x is self.sub else x.close)()
+            except Exception:  # noqa: BLE001 - closing twice is fine
+                pass
+
+
+@pytest.fixture
+def observer_factory() -> Iterator[Callable[..., Observer]]:
+    """open(connect endpoints, prefix=..., mode=...) → an Observer; closed at the end."""
+    made: list[Observer] = []
+
+    def open_(connect: list[str], **kw: Any) -> Observer:
+        o = Observer(connect, **kw)
+        made.append(o)
+        return o
+
+    try:
+        yield open_
+    finally:
+        for o in made:
+            o.close()
+
+
+def _popen(cmd: list[str], log_path: Path, *, stdout_path: Path | None = None
+           ) -> subprocess.Popen[bytes]:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    with open(log_path, "ab") as err:
+        if stdout_path is None:
+            return subprocess.Popen(cmd, stdout=err, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL, env=env)
+        with open(stdout_path, "ab") as out:
+            return subprocess.Popen(cmd, stdout=out, stderr=err, stdin=subprocess.DEVNULL,
+                                    env=env)
+
+
+def _stop(proc: subprocess.Popen[bytes], sig: int = signal.SIGTERM, timeout: float = 15.0
+          ) -> int:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5.0)
+    return int(proc.returncode)
+
+
+@dataclass
+class HostRun:
+    """A `thimble-host run` process (the host: operator, controller at 1 kHz, MuJoCo team,
+    thimble clients) and its outputs."""
+
+    proc: subprocess.Popen[bytes]
+    out_path: Path
+    log_path: Path
+    record: Path | None
+    t_start: float
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def log(self) -> str:
+        try:
+            return self.log_path.read_text(errors="replace")
+        except FileNotFoundError:
+            return ""
+
+    def kill(self) -> float:
+        """SIGKILL the host; returns the monotonic time just before the signal."""
+        t = time.monotonic()
+        self.proc.kill()
+        self.proc.wait(10.0)
+        return t
+
+    def wait(self, timeout: float) -> dict[str, Any]:
+        """Wait for a normal end; the run's JSON summary (AssertionError with its log if
+        it failed)."""
+        try:
+            rc = self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5.0)
+            raise AssertionError(f"thimble-host run did not end within {timeout} s:\n"
+                                 f"{self.log()[-3000:]}") from None
+        out = self.out_path.read_text(errors="replace")
+        assert rc == 0, f"thimble-host run exited {rc}:\n{self.log()[-3000:]}\n{out[-2000:]}"
+        lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+        assert lines, f"no JSON summary:\n{out[-2000:]}\n{self.log()[-2000:]}"
+        return json.loads(lines[-1])
+
+    def metrics(self) -> tuple[dict[str, Any], dict[str, list[tuple[float, Any]]]]:
+        """The host's own (iv) metrics of its recording (object_dropped, place_error, ...)
+        and the recording itself."""
+        from host.bridge.recording import read_recording
+        from host.controller import session_report
+
+        assert self.record is not None and self.record.exists(), "no recording"
+        rec = read_recording(self.record)
+        return session_report.metrics(session_report.series(rec)), rec
+
+
+@pytest.fixture
+def host_run_factory(tmp_path: Path) -> Iterator[Callable[..., HostRun]]:
+    """start(team or endpoints, duration=S, record=True, mode=None, extra=[]) → HostRun.
+
+    The host connects to the given endpoints (``--connect``) with the team's thimble ids and
+    prefix; every run is stopped (SIGTERM, then SIGKILL) at the end."""
+    runs: list[HostRun] = []
+
+    def start(team: list[Thimble], *, connect: list[str] | None = None,
+              duration: float | None = None, record: bool = True, mode: str | None = None,
+              prefix: str = TEAM_PREFIX, extra: tuple[str, ...] = ()) -> HostRun:
+        k = len(runs)
+        rec = tmp_path / f"run{k}.mcap" if record else None
+        eps = connect if connect is not None else [t.endpoint for t in team]
+        cmd = [sys.executable, "-m", "host.controller.cli", "run", "--json", "--prefix", prefix,
+               "--thimbles", ",".join(f"{t.name}={t.device_id}" for t in team)]
+        for ep in eps:
+            cmd += ["--connect", ep]
+        if mode is not None:
+            cmd += ["--mode", mode]
+        if duration is not None:
+            cmd += ["--duration", str(duration)]
+        cmd += ["--record", str(rec)] if rec is not None else ["--no-record"]
+        cmd += list(extra)
+        out, log_path = tmp_path / f"run{k}.out", tmp_path / f"run{k}.log"
+        r = HostRun(_popen(cmd, log_path, stdout_path=out), out, log_path, rec,
+                    time.monotonic())
+        runs.append(r)
+        return r
+
+    try:
+        yield start
+    finally:
+        for r in runs:
+            _stop(r.proc, signal.SIGINT, 20.0)
+
+
+@dataclass
+class Proc:
+    """A helper process (router, fault link) with its log."""
+
+    proc: subprocess.Popen[bytes]
+    log_path: Path
+    args: list[str]
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def log(self) -> str:
+        try:
+            return self.log_path.read_text(errors="replace")
+        except FileNotFoundError:
+            return ""
+
+    def kill(self) -> float:
+        t = time.monotonic()
+        self.proc.kill()
+        self.proc.wait(10.0)
+        return t
+
+    def restart(self) -> float:
+        assert self.proc.poll() is not None, "restart() of a running process"
+        t = time.monotonic()
+        self.proc = _popen(self.args, self.log_path)
+        return t
+
+    def stop(self, timeout: float = 15.0) -> int:
+        return _stop(self.proc, signal.SIGTERM, timeout)
+
+
+@pytest.fixture
+def proc_factory(tmp_path: Path) -> Iterator[Callable[..., Proc]]:
+    """start(name, argv) → Proc (``python -m`` argv); every one stopped at the end."""
+    procs: list[Proc] = []
+
+    def start(name: str, argv: list[str]) -> Proc:
+        args = [sys.executable, "-m", *argv]
+        p = Proc(_popen(args, tmp_path / f"{name}.log"), tmp_path / f"{name}.log", args)
+        procs.append(p)
+        return p
+
+    try:
+        yield start
+    finally:
+        for p in procs:
+            p.stop()
+
+
+@pytest.fixture
+def free_port_factory() -> Callable[[], int]:
+    """A new free loopback TCP port on each call."""
+    return _free_port
+
+
+class StatusWatch:
+    """Samples the emulator's status files (what the emulated servo chips received) on a
+    thread, every ``period`` [s]."""
+
+    def __init__(self, services: list[Service], period: float = 0.05) -> None:
+        self.services = services
+        self.period = period
+        self.samples: dict[int, list[dict[str, Any]]] = {s.device_id: [] for s in services}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period):
+            for s in self.services:
+                try:
+                    self.samples[s.device_id].append(json.loads(s.status_file.read_text()))
+                except (FileNotFoundError, ValueError):
+                    pass
+
+    def stop(self) -> dict[int, list[dict[str, Any]]]:
+        self._stop.set()
+        self._thread.join(2.0)
+        return self.samples
+
+
+def pulses_within(pulses: Any, lo: float = PULSE_LIMITS_US[0], hi: float = PULSE_LIMITS_US[1]
+                  ) -> bool:
+    """Every pulse (None: the channel not driven) within [lo, hi] µs."""
+    return all(p is None or lo - 1e-6 <= float(p) <= hi + 1e-6 for p in pulses)
+
+
+def state_within_limits(st: State, tilt_max: float = 0.5235987755982988,
+                        d_max: float = 0.005) -> bool:
+    """A State's applied pose and pulses within the device's [limits] (the defaults)."""
+    return (abs(st.alpha) <= tilt_max + 1e-6 and abs(st.beta) <= tilt_max + 1e-6
+            and -1e-9 <= st.d <= d_max + 1e-9 and pulses_within(st.pulses_us))

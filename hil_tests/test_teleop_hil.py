@@ -1,0 +1,174 @@
+"""Issue 7, in real processes: the host (`thimble-host run`, MuJoCo team) and the thimbles'
+device services, loopback only, a free port each.
+
+- the whole pick and place succeeds (the host's own metrics of its recording);
+- the host SIGKILLed while the team holds the object → every device SAFE at the safe pose
+  within 100 ms (the devices' own State stream, device timestamps);
+- a device SIGKILLed and restarted on the same endpoint → the host keeps the grasp, marks the
+  feedback lost, and has the feedback back within 2 s of the device's restart, without being
+  restarted.
+
+The device timestamps (t_device) are CLOCK_MONOTONIC of the device; on the emulator it is the
+test's own ``time.monotonic`` (one machine), so a kill instant taken in the test is on the
+same clock and the scheduling of the test process does not enter the measured intervals.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from pi_thimble import kinematics, limits
+from pi_thimble.protocol import Mode, ModeReason
+
+pytestmark = pytest.mark.timeout(240)
+
+SAFE_PULSES = limits.limit_pulses(
+    kinematics.rest_pulses(kinematics.PlatformGeometry()).tolist(), 1000.0, 2000.0).pulses_us
+PRESSING_M = 1e-3  # applied d above this: the thimble renders the grasp [m]
+
+
+def at_safe_pose(st) -> bool:
+    return st.d == 0.0 and st.alpha == 0.0 and st.beta == 0.0 and all(
+        abs(p - q) < 0.01 for p, q in zip(st.pulses_us, SAFE_PULSES, strict=True))
+
+
+def wait_grasp(obs, team, run, timeout: float = 60.0) -> float:
+    """Wait until every thimble of the team presses (the grasp is rendered); returns then."""
+    deadline = time.monotonic() + timeout
+    for th in team:
+        while True:
+            assert run.alive(), f"host run ended early:\n{run.log()[-3000:]}"
+            try:
+                obs.wait_for(th.device_id, lambda s: s.mode == Mode.ACTIVE and s.d > PRESSING_M,
+                             timeout=0.5)
+                break
+            except AssertionError:
+                if time.monotonic() > deadline:
+                    raise
+    return time.monotonic()
+
+
+def test_pick_and_place_end_to_end(team_factory, host_run_factory, record_property) -> None:
+    team = team_factory()
+    run = host_run_factory(team)  # the whole scripted pick and place (13.5 s + settle)
+    summary = run.wait(timeout=150.0)
+    m, rec = run.metrics()
+    lift = max(o["position"][2] for _, o in rec["/sim/object"]) - \
+        rec["/sim/object"][0][1]["position"][2]
+    figures = {"object_dropped": m["object_dropped"], "place_error_m": m["place_error"],
+               "lift_m": lift, "internal_force_mean_n": m.get("internal_force_mean"),
+               "realtime_factor": summary["realtime_factor"],
+               "states_lost": {n: t.get("states_lost") for n, t in summary["thimbles"].items()},
+               "feedback_lost": summary["feedback_lost"]}
+    print("e2e:", figures)
+    record_property("e2e", figures)
+    assert summary["thimble_commands_sent"] > 2000
+    for name, th in summary["thimbles"].items():
+        assert th["ever_received"] and th["states_received"] > 1000, (name, th)
+    assert not m["object_dropped"]
+    assert lift > 0.03
+    assert m["place_error"] <= 0.01, m["place_error"]  # the (iv) goal [m]
+
+
+def test_host_sigkill_every_device_safe_within_100ms(team_factory, host_run_factory,
+                                                      observer_factory,
+                                                      record_property) -> None:
+    team = team_factory()
+    obs = observer_factory([t.endpoint for t in team])
+    run = host_run_factory(team, duration=30.0, record=False)
+    wait_grasp(obs, team, run)
+    time.sleep(1.0)  # into the lift: the team holds the object up
+    before = {t.device_id: obs.of(t.device_id) for t in team}
+    t_kill = run.kill()
+    time.sleep(0.6)
+    figures: dict[str, dict[str, float]] = {}
+    for th in team:
+        last_rx, last = before[th.device_id][-1]
+        assert last.mode == Mode.ACTIVE and last.d > PRESSING_M, (th.name, last)
+        after = [st for _, st in obs.of(th.device_id) if st.seq > last.seq]
+        first_safe = next(st for st in after if st.mode == Mode.SAFE)
+        at_rest = next(st for st in after if st.mode == Mode.SAFE and at_safe_pose(st))
+        # the kill instant on the device's clock: the test's own on one machine; on a Pi the
+        # device time of the last State seen before the kill (earlier: conservative)
+        t_ref = t_kill if th.emulated else last.t_device
+        f = {"safe_ms": 1e3 * (first_safe.t_device - t_ref),
+             "safe_pose_ms": 1e3 * (at_rest.t_device - t_ref),
+             "last_state_before_kill_ms": 1e3 * (t_kill - last.t_device) if th.emulated
+             else float("nan"),
+             "safe_from_last_state_ms": 1e3 * (at_rest.t_device - last.t_device)}
+        figures[th.name] = f
+        assert first_safe.reason == ModeReason.WATCHDOG, first_safe
+        assert all(st.mode == Mode.SAFE for st in after if st.t_device >= at_rest.t_device)
+        assert f["safe_ms"] <= 100.0, (th.name, f)
+        assert f["safe_pose_ms"] <= 100.0, (th.name, f)
+        if th.emulated:  # and the emulated platform physically back at rest soon after
+            svc = th.service
+            deadline = time.monotonic() + 3.0
+            while svc.status()["d"] > 2e-4 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert svc.status()["d"] <= 2e-4
+            assert svc.alive()
+    print("host SIGKILL:", figures)
+    record_property("host_sigkill", figures)
+
+
+def _mono_offset(states: list[tuple[float, dict]]) -> float:
+    """Host monotonic minus session time, from the recorded thimble states (each has its
+    device time and its age at the poll: t_rx + age = the poll instant)."""
+    import statistics
+
+    xs = [s["t_device"] + s["age"] - t for t, s in states if s["age"] == s["age"]]
+    return statistics.median(xs[: max(1, len(xs) // 2)])
+
+
+def test_device_killed_host_keeps_grasp_and_feedback_back_within_2s(
+        team_factory, host_run_factory, observer_factory, record_property) -> None:
+    team = team_factory()
+    victim = next(t for t in team if t.name == "index")
+    if not victim.emulated:
+        pytest.skip("THIMBLE_HIL=pi: the index thimble is not emulated")
+    obs = observer_factory([t.endpoint for t in team])
+    run = host_run_factory(team, duration=13.0)
+    wait_grasp(obs, team, run)
+    time.sleep(0.8)
+    t_kill = victim.service.kill()
+    time.sleep(1.0)
+    t_restart = victim.service.restart()
+    summary = run.wait(timeout=150.0)
+    m, rec = run.metrics()
+    states = rec["/thimble/index/state"]
+    off = _mono_offset(states)
+    new = [(t, s) for t, s in states if s["t_device"] > t_restart]
+    assert new, f"no State of the restarted device reached the host:\n{run.log()[-2000:]}"
+    t_first, s_first = new[0]
+    # the restarted device's first period, from its own stream: t_device − seq·period
+    # (mode changes publish extra States, which makes this earlier: conservative)
+    t_up = s_first["t_device"] - s_first["seq"] * 0.01
+    events = [e for e in summary["events"] if e.get("thimble") == "index"]
+    lost_ev = [e for e in events if e["kind"] == "feedback_lost"]
+    back_ev = [e for e in events if e["kind"] == "feedback_back"]
+    assert lost_ev and back_ev, events
+    t_back = back_ev[-1]["t"] + off  # host monotonic
+    lost_between = [s["feedback_lost"] for t, s in states
+                    if t_kill + 0.3 < t + off < t_restart]
+    st = rec["/subtask/state"]
+    after = [x for t, x in st if t + off > t_kill + 0.3
+             and x["phase"] in ("lift", "carry", "place")]  # held (not yet opening)
+    figures = {"feedback_back_after_device_up_s": t_back - t_up,
+               "feedback_back_after_restart_cmd_s": t_back - t_restart,
+               "device_up_after_restart_cmd_s": t_up - t_restart,
+               "first_state_rx_after_up_s": t_first + off - t_up,
+               "lost_events": summary["thimbles"]["index"]["lost_events"],
+               "object_dropped": m["object_dropped"],
+               "min_squeeze_after_kill_n": min(x["squeeze_mean"] for x in after)}
+    print("device kill/restart:", figures)
+    record_property("device_restart", figures)
+    assert not m["object_dropped"]
+    assert figures["min_squeeze_after_kill_n"] > 5.0  # the grasp held
+    assert lost_between and all(lost_between)  # feedback marked lost while it was down
+    assert summary["thimbles"]["index"]["lost_events"] >= 1
+    assert not summary["thimbles"]["index"]["feedback_lost_now"]  # back by the end
+    assert figures["feedback_back_after_device_up_s"] <= 2.0, figures
+    # the restarted device is commanded again (host → device flows too)
+    assert any(s["mode"] == int(Mode.ACTIVE) for _, s in new)
