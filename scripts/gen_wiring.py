@@ -394,6 +394,78 @@ def fsr_divider(d: Any, elm: Any, node_from: Any, s: Spec, pwr_pin: int, dx: flo
     d += elm.Ground()
 
 
+def notes_mcp3008(s: Spec) -> list[str]:
+    """The notes under figure mcp3008 (also in README.md)."""
+    return [
+        f"MCP3008 on SPI{s.spi_bus} CE{s.spi_device} (/dev/spidev{s.spi_bus}.{s.spi_device}),"
+        f" {s.spi_speed_hz / 1e6:g} MHz; FSR divider into CH{s.adc_channel}"
+        f" (hardware.adc.channel = {s.adc_channel}).",
+        f"VDD and VREF on 3V3 (hardware.adc.vref = {s.vref:g}); the divider runs from the same"
+        " 3V3, so V_out ≤ VREF.",
+        "V_out = V+ / (1 + R_FSR / R_M); the 100 nF at the input is optional (settles the"
+        " sample-and-hold).",
+        "Second thimble: the same divider into CH1, its own config with channel = 1.",
+    ]
+
+
+def notes_ads1115(s: Spec) -> list[str]:
+    """The notes under figure ads1115 (also in README.md)."""
+    return [
+        f"ADS1115 on I2C{s.adc_i2c_bus} (/dev/i2c-{s.adc_i2c_bus}) at 0x{s.adc_i2c_address:02X}:"
+        " ADDR tied to GND. Other addresses: ADDR to VDD 0x49, to SDA 0x4A, to SCL 0x4B.",
+        f"FSR divider into AIN{s.adc_channel} (hardware.adc.channel), single-ended against GND;"
+        f" PGA ±{s.pga_v:g} V (hardware.adc.pga_v), inputs never above VDD = 3.3 V.",
+        f"Shares SDA/SCL with the PCA9685 (0x{s.servo_i2c_address:02X}): one bus, two"
+        " addresses. The Pi has 1.8 kΩ pull-ups on SDA1/SCL1.",
+        "Set hardware.adc.chip = \"ads1115\" to use it; the second thimble uses AIN1.",
+    ]
+
+
+def notes_pca9685(s: Spec) -> list[str]:
+    """The notes under figure pca9685 (also in README.md)."""
+    return [
+        "The servos draw their current from their own 5–6 V supply on the V+ screw terminal,"
+        " never from the Pi's 5 V pins;",
+        "the terminal's GND, the board GND and the Pi GND are one common ground. The 3V3 VCC"
+        " only powers the PCA9685 logic.",
+        f"This thimble's servos 1, 2, 3 on channels {', '.join(map(str, s.servo_channels))}"
+        " (hardware.servos.channels); the second thimble uses 4, 5, 6.",
+        "Supply rating: the sum of the servos' stall currents (see the bill of materials)."
+        " OE and the header V+ stay unconnected.",
+    ]
+
+
+def notes_lgpio(s: Spec) -> list[str]:
+    """The notes under figure lgpio (also in README.md)."""
+    return [
+        f"hardware.servos.driver = \"lgpio\", gpios = {list(s.gpios)} (BCM numbers),"
+        f" gpio_chip = {s.gpio_chip}, {s.freq_hz:g} Hz: lgpio times the pulses in software"
+        " (no servo board).",
+        "The signals are 3.3 V: most hobby servos take them; if one does not, add a 5 V buffer"
+        " (e.g. a 74AHCT125 powered from 5 V).",
+        "Never power the servos from the Pi; only the grounds are joined. No 5 V signal ever"
+        " goes back into a GPIO.",
+        "Pi 5: pigpio does not run there, lgpio does. `gpiodetect` names the header's chip"
+        " (pinctrl-rp1 on a Pi 5: gpiochip0 on current",
+        "kernels, gpiochip4 on early Pi 5 kernels: then set gpio_chip = 4).",
+    ]
+
+
+def notes_maestro(s: Spec) -> list[str]:
+    """The notes under figure maestro (also in README.md)."""
+    return [
+        f"Default: USB, the Maestro's command port {s.maestro_port} (serial mode \"USB dual"
+        " port\"). The UART is the alternative:",
+        f"hardware.servos.port = \"/dev/serial0\", baud = {s.maestro_baud} (≤ 200000), Maestro"
+        " serial mode \"UART, fixed baud rate\", the Pi's serial console off.",
+        "The Maestro's TX is 0–5 V: the 2.2 kΩ / 3.3 kΩ divider brings it to 3.0 V for the Pi's"
+        " RXD. Its RX usually reads the Pi's 3.3 V TXD",
+        "(not guaranteed: use a 3.3 → 5 V level shifter if it misses bytes). On a Pi 5 the"
+        " header UART is /dev/ttyAMA0 (dtparam=uart0=on);",
+        "its /dev/serial0 may name the separate debug-UART connector instead.",
+    ]
+
+
 def fig_mcp3008(d: Any, elm: Any, s: Spec) -> None:
     """Figure 1: FSR divider into an MCP3008 channel on SPI<bus> CE<dev>."""
     conns = {c.part_pin.split()[1]: c for c in connections(s) if c.variant == V_MCP}
@@ -422,16 +494,7 @@ def fig_mcp3008(d: Any, elm: Any, s: Spec) -> None:
     fsr_divider(d, elm, mcp.absanchors[f"CH{s.adc_channel}"], s, conns["16"].pi_pin)
     y0 = pi.absanchors["p14"][1] - 2.2
     x0 = pi.absanchors["p16"][0] - 4.0
-    d += text(elm, (x0, y0), "\n".join([
-        f"MCP3008 on SPI{s.spi_bus} CE{s.spi_device} (/dev/spidev{s.spi_bus}.{s.spi_device}),"
-        f" {s.spi_speed_hz / 1e6:g} MHz; FSR divider into CH{s.adc_channel}"
-        f" (hardware.adc.channel = {s.adc_channel}).",
-        f"VDD and VREF on 3V3 (hardware.adc.vref = {s.vref:g}); the divider runs from the same"
-        " 3V3, so V_out ≤ VREF.",
-        "V_out = V+ / (1 + R_FSR / R_M); the 100 nF at the input is optional (settles the"
-        " sample-and-hold).",
-        "Second thimble: the same divider into CH1, its own config with channel = 1.",
-    ]))
+    d += text(elm, (x0, y0), "\n".join(notes_mcp3008(s)))
 
 
 def fig_ads1115(d: Any, elm: Any, s: Spec) -> None:
@@ -458,15 +521,7 @@ def fig_ads1115(d: Any, elm: Any, s: Spec) -> None:
     fsr_divider(d, elm, ads.absanchors[f"AIN{s.adc_channel}"], s, conns["8"].pi_pin)
     x0 = pi.absanchors["p8"][0] - 4.0
     y0 = ads.absanchors["ADDR"][1] - 1.6
-    d += text(elm, (x0, y0), "\n".join([
-        f"ADS1115 on I2C{s.adc_i2c_bus} (/dev/i2c-{s.adc_i2c_bus}) at 0x{s.adc_i2c_address:02X}:"
-        " ADDR tied to GND. Other addresses: ADDR to VDD 0x49, to SDA 0x4A, to SCL 0x4B.",
-        f"FSR divider into AIN{s.adc_channel} (hardware.adc.channel), single-ended against GND;"
-        f" PGA ±{s.pga_v:g} V (hardware.adc.pga_v), inputs never above VDD = 3.3 V.",
-        "Shares SDA/SCL with the PCA9685 (0x40): one bus, two addresses. The Pi has 1.8 kΩ"
-        " pull-ups on SDA1/SCL1.",
-        "Set hardware.adc.chip = \"ads1115\" to use it; the second thimble uses AIN1.",
-    ]))
+    d += text(elm, (x0, y0), "\n".join(notes_ads1115(s)))
 
 
 def servo_box(elm: Any, k: int, power_right: bool = False) -> Any:
@@ -535,16 +590,7 @@ def fig_pca9685(d: Any, elm: Any, s: Spec) -> None:
               valign="center")
     x0 = pi.absanchors["pGND"][0] - 4.0
     y0 = min(pca.absanchors["g2"][1], pi.absanchors["pGND"][1]) - 1.4
-    d += text(elm, (x0, y0), "\n".join([
-        "The servos draw their current from their own 5–6 V supply on the V+ screw terminal,"
-        " never from the Pi's 5 V pins;",
-        "the terminal's GND, the board GND and the Pi GND are one common ground. The 3V3 VCC"
-        " only powers the PCA9685 logic.",
-        f"This thimble's servos 1, 2, 3 on channels {', '.join(map(str, s.servo_channels))}"
-        " (hardware.servos.channels); the second thimble uses 4, 5, 6.",
-        "Supply rating: the sum of the servos' stall currents (see the bill of materials)."
-        " OE and the header V+ stay unconnected.",
-    ]))
+    d += text(elm, (x0, y0), "\n".join(notes_pca9685(s)))
 
 
 def fig_lgpio(d: Any, elm: Any, s: Spec) -> None:
@@ -587,18 +633,7 @@ def fig_lgpio(d: Any, elm: Any, s: Spec) -> None:
     d += elm.Dot().at((x_g, y_b))
     x0 = pi.absanchors["p0"][0] - 4.0
     y0 = y_b - 1.6
-    d += text(elm, (x0, y0), "\n".join([
-        f"hardware.servos.driver = \"lgpio\", gpios = {list(s.gpios)} (BCM numbers),"
-        f" gpio_chip = {s.gpio_chip}, {s.freq_hz:g} Hz: lgpio times the pulses in software"
-        " (no servo board).",
-        "The signals are 3.3 V: most hobby servos take them; if one does not, add a 5 V buffer"
-        " (e.g. a 74AHCT125 powered from 5 V).",
-        "Never power the servos from the Pi; only the grounds are joined. No 5 V signal ever"
-        " goes back into a GPIO.",
-        "Pi 5: pigpio does not run there, lgpio does. `gpiodetect` names the header's chip"
-        " (pinctrl-rp1 on a Pi 5: gpiochip0 on current",
-        "kernels, gpiochip4 on early Pi 5 kernels: then set gpio_chip = 4).",
-    ]))
+    d += text(elm, (x0, y0), "\n".join(notes_lgpio(s)))
 
 
 def fig_maestro(d: Any, elm: Any, s: Spec) -> None:
@@ -648,15 +683,7 @@ def fig_maestro(d: Any, elm: Any, s: Spec) -> None:
               size=9, halign="center", valign="top")
     x0 = pi.absanchors["pUSB"][0] - 4.0
     y0 = vs[1] - 1.8
-    d += text(elm, (x0, y0), "\n".join([
-        f"Default: USB, the Maestro's command port {s.maestro_port} (serial mode \"USB dual"
-        " port\"). The UART is the alternative:",
-        f"hardware.servos.port = \"/dev/serial0\", baud = {s.maestro_baud} (≤ 200000), Maestro"
-        " serial mode \"UART, fixed baud rate\", the Pi's serial console off.",
-        "The Maestro's TX is 0–5 V: the 2.2 kΩ / 3.3 kΩ divider brings it to 3.0 V for the Pi's"
-        " RXD. Its RX usually reads the Pi's 3.3 V TXD",
-        "(not guaranteed: use a 3.3 → 5 V level shifter if it misses bytes).",
-    ]))
+    d += text(elm, (x0, y0), "\n".join(notes_maestro(s)))
 
 
 def header_usage(s: Spec) -> dict[int, list[str]]:
@@ -715,14 +742,19 @@ class Figure:
     stem: str
     title: str
     build: Callable[[Any, Any, Spec], None]
+    notes: Callable[[Spec], list[str]] | None = None
 
 
 FIGURES = (
-    Figure("fsr_mcp3008", "1. FSR 400 divider into the MCP3008 (SPI)", fig_mcp3008),
-    Figure("fsr_ads1115", "2. FSR 400 divider into the ADS1115 (I2C)", fig_ads1115),
-    Figure("servos_pca9685", "3. Three servos on a PCA9685 board (I2C)", fig_pca9685),
-    Figure("servos_lgpio", "4. Three servos directly on GPIO (lgpio)", fig_lgpio),
-    Figure("servos_maestro", "5. Three servos on a Pololu Maestro (USB or UART)", fig_maestro),
+    Figure("fsr_mcp3008", "1. FSR 400 divider into the MCP3008 (SPI)", fig_mcp3008,
+           notes_mcp3008),
+    Figure("fsr_ads1115", "2. FSR 400 divider into the ADS1115 (I2C)", fig_ads1115,
+           notes_ads1115),
+    Figure("servos_pca9685", "3. Three servos on a PCA9685 board (I2C)", fig_pca9685,
+           notes_pca9685),
+    Figure("servos_lgpio", "4. Three servos directly on GPIO (lgpio)", fig_lgpio, notes_lgpio),
+    Figure("servos_maestro", "5. Three servos on a Pololu Maestro (USB or UART)", fig_maestro,
+           notes_maestro),
     Figure("pi_header", "6. The Pi's 40-pin header: which pin carries what", fig_header),
 )
 
@@ -735,6 +767,9 @@ def _drawing(sd: Any, elm: Any, fig: Figure, s: Spec, canvas: str) -> Any:
     return d
 
 
+SVG_FONTS = "DejaVu Sans, Verdana, Arial, Helvetica, sans-serif"  #: font list in SVG text
+
+
 def render_svg(fig: Figure, s: Spec, digest: str) -> bytes:
     """The figure through schemdraw's SVG backend, with the inputs hash in a comment."""
     sd, elm = _setup_backends()
@@ -745,6 +780,11 @@ def render_svg(fig: Figure, s: Spec, digest: str) -> bytes:
     d.draw(show=False)
     raw = d.get_imagedata("svg")
     text_ = raw.decode("utf-8") if isinstance(raw, bytes) else str(raw)
+    # one element per line (readable diffs); a real font list instead of schemdraw's "sans"
+    text_ = text_.replace("/><", "/>\n<").replace("</text><", "</text>\n<")
+    text_ = text_.replace('font-family="sans"', f'font-family="{SVG_FONTS}"')
+    if not text_.endswith("\n"):
+        text_ += "\n"
     i = text_.find("<svg")
     head = (f"<!-- {fig.title}: generated by scripts/gen_wiring.py from the default device "
             f"config; do not edit. {HASH_KEY} {digest} -->\n")
@@ -868,6 +908,8 @@ def markdown(s: Spec, values: dict[str, Any], digest: str) -> str:
     for f in FIGURES:
         L += [f"### {f.title}", "", f"![{f.title}]({f.stem}.png)", "",
               f"[SVG]({f.stem}.svg) · [PNG]({f.stem}.png)", ""]
+        if f.notes is not None:
+            L += [" ".join(f.notes(s)), ""]
     L += [
         "## Pin map",
         "",
