@@ -250,7 +250,7 @@ def connections(s: Spec) -> list[Conn]:
     out += [
         Conn(V_GPIO, "GND", "servo supply − (common ground)", PWR["lgpio"], c["GND"]),
         Conn(V_MAE, "UART TXD", "Maestro RX", pin_of(UART_GPIO["TXD"]), c["TXD"]),
-        Conn(V_MAE, "UART RXD", "Maestro TX (through 2.2 kΩ / 3.3 kΩ divider)",
+        Conn(V_MAE, "UART RXD", "Maestro TX via 2.2 kΩ / 3.3 kΩ divider",
              pin_of(UART_GPIO["RXD"]), c["RXD"]),
         Conn(V_MAE, "GND", "Maestro GND", PWR["maestro"], c["GND"]),
     ]
