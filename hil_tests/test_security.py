@@ -1,0 +1,247 @@
+"""Security, hardware in the loop: the real `pi-thimble run --hardware emulated` process with
+mutual TLS and its access-control list on tls/127.0.0.1; the host in this process.
+
+Checked at the emulated servo chip (the emulator's status file: the PCA9685's pulses) and in
+the service's own count of applied commands: an authorised host (CN pt-host) commands the
+thimble; a peer without a certificate, with another CA's certificate, with an expired host
+certificate, with the thimble's own certificate or with another thimble's cannot get a single
+command to the servos. No key material appears in the service's log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pi_thimble import zenoh_config
+from pi_thimble.protocol import Command, CommandMode, Mode, State, encode
+from pi_thimble.security import TlsFiles
+
+PREFIX = "sec"
+DEVICE_ID = 3
+
+
+def _helpers() -> Any:
+    name = "_security_pki"
+    if name not in sys.modules:
+        path = Path(__file__).resolve().parents[1] / "tests" / "security" / "_pki.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        spec.loader.exec_module(mod)  # type: ignore[union-attr]
+    return sys.modules[name]
+
+
+H = _helpers()
+
+
+def device_toml(tmp: Path, endpoint: str, creds: Path) -> str:
+    return f"""
+calibration_path = "{tmp / 'calibration.json'}"
+[device]
+id = {DEVICE_ID}
+name = "sec"
+[rates]
+loop_hz = 100.0
+[[links]]
+type = "zenoh"
+mode = "peer"
+listen = ["{endpoint}"]
+prefix = "{PREFIX}"
+security = "mtls"
+[links.tls]
+ca = "{creds / 'ca.pem'}"
+cert = "{creds / 'cert.pem'}"
+key = "{creds / 'key.pem'}"
+[links.acl]
+enabled = true
+command_from = ["pt-host"]
+[hardware]
+backend = "emulated"
+[hardware.emulator]
+seed = 5
+status_file = "{tmp / 'status.json'}"
+"""
+
+
+class Device:
+    """The service process; stopped (SIGTERM, then kill) by the fixture."""
+
+    def __init__(self, tmp: Path, creds: Path) -> None:
+        self.tmp = tmp
+        self.endpoint = f"tls/127.0.0.1:{H.free_port()}"
+        cfg = tmp / "device.toml"
+        cfg.write_text(device_toml(tmp, self.endpoint, creds))
+        self.log_path = tmp / "service.log"
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        with open(self.log_path, "wb") as logf:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "pi_thimble.cli", "run", "--hardware", "emulated",
+                 "--config", str(cfg)], stdout=logf, stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL, env=env)
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def pulses(self) -> list[float]:
+        """The pulses at the emulated servo chip [µs] (the status file, ~10 Hz)."""
+        for _ in range(100):
+            try:
+                return json.loads((self.tmp / "status.json").read_text())["pulses_us"]
+            except (FileNotFoundError, ValueError, KeyError):
+                time.sleep(0.05)
+        raise AssertionError(f"no emulator status file:\n{self.log()}")
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+        return int(self.proc.returncode)
+
+    def commands_applied(self) -> int:
+        m = re.findall(r"(\d+) commands applied", self.log())
+        assert m, self.log()
+        return int(m[-1])
+
+
+@pytest.fixture
+def pki(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    return H.make_pki(tmp_path_factory.mktemp("pki"))
+
+
+@pytest.fixture
+def device(tmp_path: Path, pki: Any):
+    (tmp_path / "svc").mkdir()
+    d = Device(tmp_path / "svc", pki.device)
+    try:
+        yield d
+    finally:
+        d.stop()
+
+
+def command_bytes(seq: int, alpha: float, d: float) -> bytes:
+    return encode(Command(device_id=DEVICE_ID, seq=seq, t_host=time.monotonic(), alpha=alpha,
+                          beta=0.0, d=d, ttl=1.0, mode=CommandMode.POSE))
+
+
+def attack(conf: Any, seconds: float = 1.0, seq0: int = 1) -> int:
+    """A peer that puts well-formed commands (a hard press) at 100 Hz; returns how many."""
+    import zenoh
+
+    s = zenoh.open(conf)
+    n = 0
+    try:
+        key = f"{PREFIX}/thimble/{DEVICE_ID}/cmd"
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            s.put(key, command_bytes(seq0 + n, 0.3, 0.005))
+            n += 1
+            time.sleep(0.01)
+        return n
+    finally:
+        s.close()
+
+
+def host_config(pki: Any, endpoint: str) -> Any:
+    ap = argparse.ArgumentParser()
+    zenoh_config.add_zenoh_arguments(ap)
+    return zenoh_config.config_from(
+        ap.parse_args(["--tls-dir", str(pki.root), "--connect", endpoint]), None)
+
+
+def test_only_the_authorised_host_gets_commands_to_the_servos(device: Device, pki: Any) -> None:
+    from pi_thimble.links.zenoh_link import ZenohLink
+
+    states: list[State] = []
+    host = ZenohLink(host_config(pki, device.endpoint), prefix=PREFIX, role="host",
+                     device_id=DEVICE_ID,
+                     on_message=lambda m: states.append(m) if isinstance(m, State) else None)
+    try:
+        deadline = time.monotonic() + 30.0
+        while not states:
+            assert device.proc.poll() is None, device.log()
+            assert time.monotonic() < deadline, f"no State over mutual TLS:\n{device.log()}"
+            time.sleep(0.02)
+        rest = device.pulses()
+        t_attacks = len(states)
+
+        # ---- every unauthorised peer presses for a second; nothing reaches the chip
+        attackers = {
+            "no certificate": H.zenoh_peer_config([device.endpoint],
+                                                  ca_only=str(pki.host / "ca.pem")),
+            "another CA": H.zenoh_peer_config([device.endpoint], pki.files("foreign_host")),
+            "another CA, trusting ours": H.zenoh_peer_config([device.endpoint], TlsFiles(
+                str(pki.host / "ca.pem"), str(pki.foreign_host / "cert.pem"),
+                str(pki.foreign_host / "key.pem"))),
+            "expired host certificate": H.zenoh_peer_config([device.endpoint],
+                                                            pki.files("expired_host")),
+            "the thimble's own certificate": H.zenoh_peer_config([device.endpoint],
+                                                                 pki.files("device")),
+            "another thimble's certificate": H.zenoh_peer_config([device.endpoint],
+                                                                 pki.files("other_device")),
+        }
+        sent = {}
+        for i, (what, conf) in enumerate(attackers.items()):
+            sent[what] = attack(conf, 1.0, seq0=1000 * (i + 1))
+            assert sent[what] > 20
+            assert device.pulses() == rest, f"{what}: the servos moved"
+        time.sleep(0.3)
+        assert device.pulses() == rest
+        assert not any(s.mode == Mode.ACTIVE or s.d > 0 for s in states[t_attacks:]), \
+            "a State showed an applied attacker command"
+        assert device.proc.poll() is None
+
+        # ---- the authorised host presses: pulses change at the chip, State ACTIVE
+        n_host = 0
+        deadline = time.monotonic() + 10.0
+        moved = False
+        while time.monotonic() < deadline and not moved:
+            n_host += 1
+            host.send(Command(device_id=DEVICE_ID, seq=n_host, t_host=time.monotonic(),
+                              alpha=0.1, beta=0.0, d=0.002, ttl=1.0, mode=CommandMode.POSE))
+            time.sleep(0.01)
+            if n_host % 20 == 0:
+                moved = device.pulses() != rest and any(s.mode == Mode.ACTIVE for s in states)
+        assert moved, f"the authorised host could not command the thimble:\n{device.log()}"
+    finally:
+        host.close()
+    assert device.stop() == 0
+    applied = device.commands_applied()
+    assert 0 < applied <= n_host, (applied, n_host, sent)
+    # credentials never appear in the service's log
+    text = device.log()
+    for marker in H.PEM_MARKERS:
+        assert marker not in text
+    for frag in H.key_fragments(pki.device / "key.pem", pki.host / "key.pem"):
+        assert frag not in text
+    assert "WITHOUT AUTHENTICATION" not in text
+
+
+def test_check_warns_loudly_without_authentication_off_loopback(tmp_path: Path) -> None:
+    cfg = tmp_path / "open.toml"
+    cfg.write_text(f'calibration_path = "{tmp_path / "cal.json"}"\n[[links]]\ntype = "zenoh"\n'
+                   'listen = ["tcp/0.0.0.0:7447"]\nsecurity = "none"\n'
+                   '[hardware]\nbackend = "emulated"\n')
+    r = subprocess.run([sys.executable, "-m", "pi_thimble.cli", "check", "--config", str(cfg)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "WARNING" in r.stderr and "WITHOUT AUTHENTICATION on tcp/0.0.0.0:7447" in r.stderr
+    # the same config without the explicit flag is refused (exit 2, the field named)
+    cfg.write_text(cfg.read_text().replace('security = "none"\n', ""))
+    r = subprocess.run([sys.executable, "-m", "pi_thimble.cli", "check", "--config", str(cfg)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "links[0].security" in r.stderr, r.stderr
