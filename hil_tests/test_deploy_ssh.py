@@ -1,0 +1,329 @@
+"""`thimble-host deploy` end to end: a real sshd on 127.0.0.1 (started here), a scratch target
+directory, --init none, the device on the emulator; alive on Zenoh, re-run safe, bad config
+refused before anything is copied.
+
+Needs Debian's openssh-server (`make test` installs it as root); skipped with the reason when
+/usr/sbin/sshd is missing and we are not root.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.timeout(400)
+
+SSHD = Path("/usr/sbin/sshd")
+PREFIX = "deploy"
+DEVICE_ID = 5
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Sshd:
+    """A running sshd and the client options that reach it."""
+
+    proc: subprocess.Popen[bytes]
+    port: int
+    key: Path
+    known_hosts: Path
+    log: Path
+
+    def deploy_args(self) -> list[str]:
+        return ["root@127.0.0.1", "--port", str(self.port), "--identity", str(self.key),
+                "--ssh-config", "/dev/null", "--known-hosts", str(self.known_hosts),
+                "--ssh-option", "StrictHostKeyChecking=yes"]
+
+    def accepted(self) -> int:
+        """Sessions accepted so far (from sshd's log)."""
+        return self.log.read_text(errors="replace").count("Accepted publickey")
+
+
+@pytest.fixture(scope="module")
+def sshd(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sshd]:
+    if not SSHD.exists():
+        if os.geteuid() != 0:
+            pytest.skip("/usr/sbin/sshd missing and not root: `sudo make test` (or apt-get "
+                        "install openssh-server) enables this test")
+        pytest.fail("/usr/sbin/sshd missing: `make test` installs openssh-server as root")
+    if os.geteuid() != 0:
+        pytest.skip("the test sshd logs in as root@127.0.0.1: needs root")
+    tmp = tmp_path_factory.mktemp("sshd")
+    for name in ("host_key", "client_key"):
+        subprocess.run(["ssh-keygen", "-q", "-t", "ed25519", "-N", "", "-C", name, "-f",
+                        str(tmp / name)], check=True, timeout=30)
+    (tmp / "authorized_keys").write_text((tmp / "client_key.pub").read_text())
+    port = _free_port()
+    host_pub = (tmp / "host_key.pub").read_text().split()
+    (tmp / "known_hosts").write_text(f"[127.0.0.1]:{port} {host_pub[0]} {host_pub[1]}\n")
+    cfg = tmp / "sshd_config"
+    cfg.write_text(f"""
+Port {port}
+ListenAddress 127.0.0.1
+HostKey {tmp / 'host_key'}
+PidFile {tmp / 'sshd.pid'}
+AuthorizedKeysFile {tmp / 'authorized_keys'}
+PubkeyAuthentication yes
+PasswordAuthentication no
+KbdInteractiveAuthentication no
+PermitRootLogin prohibit-password
+UsePAM no
+StrictModes no
+Subsystem sftp internal-sftp
+LogLevel VERBOSE
+""")
+    os.makedirs("/run/sshd", mode=0o755, exist_ok=True)  # sshd's privilege separation dir
+    log = tmp / "sshd.log"
+    with open(log, "wb") as logf:
+        proc = subprocess.Popen([str(SSHD), "-D", "-e", "-f", str(cfg)], stdout=logf,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 20.0
+        while True:
+            if proc.poll() is not None:
+                raise AssertionError(f"sshd exited ({proc.returncode}): {log.read_text()}")
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise AssertionError(f"sshd not listening: {log.read_text()}") from None
+                time.sleep(0.05)
+        yield Sshd(proc, port, tmp / "client_key", tmp / "known_hosts", log)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5.0)
+
+
+def _device_toml(target: Path, port: int, name: str = "deployed", loop_hz: float = 100.0) -> str:
+    return f"""
+calibration_path = "{target / 'var/lib/pi-thimble/calibration.json'}"
+[device]
+id = {DEVICE_ID}
+name = "{name}"
+[rates]
+loop_hz = {loop_hz}
+[[links]]
+type = "zenoh"
+mode = "peer"
+listen = ["tcp/127.0.0.1:{port}"]
+prefix = "{PREFIX}"
+[hardware]
+backend = "emulated"
+"""
+
+
+def _deploy(sshd: Sshd, *args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "host.controller.cli", "deploy",
+                           *sshd.deploy_args(), *args], capture_output=True, text=True,
+                          timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+def _processes(marker: str) -> list[int]:
+    """Live (non-zombie) `pi-thimble run` processes whose command line holds ``marker``."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if marker in cmd and " run " in cmd and state != "Z":
+            out.append(int(d.name))
+    return out
+
+
+def _gone(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return True
+    return state == "Z"
+
+
+def _stop(pid: int, timeout: float = 15.0) -> None:
+    try:
+        os.kill(pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return
+    deadline = time.monotonic() + timeout
+    while not _gone(pid):
+        if time.monotonic() > deadline:
+            os.kill(pid, signal.SIGKILL)
+            break
+        time.sleep(0.05)
+
+
+class Observer:
+    """An independent Zenoh host peer: the device's States and its Info."""
+
+    def __init__(self, endpoint: str) -> None:
+        from pi_thimble.links.zenoh_link import ZenohLink
+        from pi_thimble.zenoh_config import make_config
+
+        self.states: list[object] = []
+        self._lock = threading.Lock()
+        self.link = ZenohLink(make_config(mode="peer", connect=[endpoint]), prefix=PREFIX,
+                              role="host", device_id=DEVICE_ID, on_message=self._on)
+
+    def _on(self, msg: object) -> None:
+        from pi_thimble.protocol import State
+
+        if isinstance(msg, State):
+            with self._lock:
+                self.states.append(msg)
+
+    def wait_state(self, timeout: float = 20.0) -> object:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                if self.states:
+                    return self.states[-1]
+            time.sleep(0.02)
+        raise AssertionError(f"no State from device {DEVICE_ID} within {timeout} s")
+
+    def close(self) -> None:
+        self.link.close()
+
+
+def _observe(endpoint: str) -> tuple[object, object]:
+    obs = Observer(endpoint)
+    try:
+        state = obs.wait_state()
+        info = None
+        for _ in range(10):
+            info = obs.link.request_info(timeout=1.0)
+            if info is not None:
+                break
+        return state, info
+    finally:
+        obs.close()
+
+
+@pytest.fixture(scope="module")
+def host_wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The host package's wheel (sim.thimble_emulator for --hardware emulated on the target)."""
+    from host.controller.deploy import HOST_WHEEL_PARTS, build_wheel, repo_root
+
+    return build_wheel(repo_root(), tmp_path_factory.mktemp("hostwheel"), parts=HOST_WHEEL_PARTS)
+
+
+def test_deploy_over_ssh_alive_and_rerun_safe(sshd: Sshd, tmp_path: Path,
+                                             host_wheel: Path) -> None:
+    from pi_thimble import __version__
+
+    target = tmp_path / "target"
+    port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    cfg = tmp_path / "device.toml"
+    cfg.write_text(_device_toml(target, port))
+    config_marker = str(target / "etc/pi-thimble/thimble.toml")
+    pidfile = target / "var/lib/pi-thimble/pi-thimble.pid"
+    common = ["--config", str(cfg), "--target-dir", str(target), "--init", "none",
+              "--extra-wheel", str(host_wheel), "--alive-timeout", "60"]
+    try:
+        t0 = time.monotonic()
+        r = _deploy(sshd, *common)
+        t_first = time.monotonic() - t0
+        assert r.returncode == 0, r.stdout + r.stderr
+        out = r.stdout
+        for step in range(1, 7):
+            assert f"[{step}/6]" in out, out
+        assert "venv " in out and ": created" in out
+        assert "wheel pi_thimble-" in out and "installed" in out
+        assert f"alive: device {DEVICE_ID} (deployed) on Zenoh via {endpoint}" in out
+        assert f"deployed pi-thimble {__version__} to root@127.0.0.1:{sshd.port}" in out
+        # the layout
+        assert (target / "opt/pi-thimble/venv/bin/pi-thimble").is_file()
+        assert (target / "etc/pi-thimble/thimble.toml").read_text() == cfg.read_text()
+        assert (target / "opt/pi-thimble/wheels/requirements-pi.lock").is_file()
+        pid1 = int(pidfile.read_text())
+        assert _processes(config_marker) == [pid1]
+        # an independent Zenoh client sees it too
+        state, info = _observe(endpoint)
+        assert state.device_id == DEVICE_ID  # type: ignore[attr-defined]
+        assert info is not None and info.name == "deployed"
+        assert info.firmware_version == __version__
+        # the target venv has no host dependency
+        pkgs = subprocess.run([str(target / "opt/pi-thimble/venv/bin/python"), "-m", "pip",
+                               "list", "--format=freeze"], capture_output=True, text=True,
+                              timeout=60).stdout.lower()
+        for banned in ("mujoco", "matplotlib", "mcap", "qtm", "psutil", "cryptography"):
+            assert banned not in pkgs, pkgs
+
+        # re-run with a changed config: the wheels and dependencies are kept, the config is
+        # updated, the old process stopped, one new process runs the new config, alive again
+        cfg.write_text(_device_toml(target, port, name="redeployed"))
+        t0 = time.monotonic()
+        r2 = _deploy(sshd, *common)
+        t_second = time.monotonic() - t0
+        assert r2.returncode == 0, r2.stdout + r2.stderr
+        out2 = r2.stdout
+        assert ": kept (Python" in out2
+        assert out2.count(": unchanged") == 2, out2  # both wheels
+        assert "dependencies: unchanged" in out2 and "thimble.toml: updated" in out2
+        assert f"previous process {pid1}: stopped (SIGTERM)" in out2
+        assert f"alive: device {DEVICE_ID} (redeployed)" in out2
+        pid2 = int(pidfile.read_text())
+        assert pid2 != pid1 and _gone(pid1)
+        assert _processes(config_marker) == [pid2]
+        state, info = _observe(endpoint)
+        assert info is not None and info.name == "redeployed"
+        log = (target / "var/lib/pi-thimble/pi-thimble.log").read_text()
+        assert "signal SIGTERM: stopping" in log  # the first process shut down cleanly
+        print(f"{out}\n{out2}\ndeploy: first {t_first:.1f} s, re-run {t_second:.1f} s")
+    finally:
+        if pidfile.exists():
+            _stop(int(pidfile.read_text()))
+        for pid in _processes(config_marker):
+            _stop(pid)
+    assert _processes(config_marker) == []
+
+
+def test_deploy_refuses_a_bad_config_before_ssh(sshd: Sshd, tmp_path: Path) -> None:
+    target = tmp_path / "target"
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(_device_toml(target, _free_port(), loop_hz=1000.0))
+    before = sshd.accepted()
+    r = _deploy(sshd, "--config", str(cfg), "--target-dir", str(target), "--init", "none",
+                timeout=60.0)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "rates.loop_hz" in r.stderr and "1000" in r.stderr and "nothing was copied" in r.stderr
+    assert "[2/6]" not in r.stdout  # no wheel built, no step after the config
+    assert not target.exists()
+    time.sleep(0.2)
+    assert sshd.accepted() == before  # no SSH session at all
+
+
+def test_deploy_dry_run_touches_nothing(sshd: Sshd, tmp_path: Path) -> None:
+    target = tmp_path / "target"
+    cfg = tmp_path / "device.toml"
+    cfg.write_text(_device_toml(target, _free_port()))
+    before = sshd.accepted()
+    r = _deploy(sshd, "--config", str(cfg), "--target-dir", str(target), "--init", "none",
+                "--dry-run", timeout=60.0)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "would run ssh" in r.stdout and "install.sh" in r.stdout
+    assert f"VENV={target}/opt/pi-thimble/venv" in r.stdout
+    assert not target.exists() and sshd.accepted() == before

@@ -1,0 +1,818 @@
+"""Deploy pi-thimble to a Raspberry Pi (or any Linux target) over SSH; check it comes alive.
+
+The steps, each printed as it happens (``thimble-host deploy``, docs/deploy.md):
+
+1. **config**: the device config is validated here with :mod:`pi_thimble.config` before
+   anything else; an invalid one is refused with the field-naming error, before any SSH.
+2. **wheel**: the ``pi-thimble`` wheel is built from ``firmware/`` (a copy in a temporary
+   directory, offline: ``pip wheel --no-deps --no-build-isolation --no-index``). Its content
+   digest (names and contents of its members, not the zip's timestamps) says whether the
+   target's copy is the same.
+3. **target**: one SSH call probes the target (user, kernel, machine, Python, systemd) and
+   makes a private staging directory.
+4. **copy**: ``scp`` copies the wheel(s), the Pi lock file, the config, the unit, the TLS files
+   and the install script into the staging directory.
+5. **install**: the install script (POSIX sh, run over SSH) lays out the target, creates or
+   keeps the venv (kept when its Python is the target's ``python3``), force-reinstalls a wheel
+   only when its digest changed, installs the dependencies constrained by the lock (pip leaves
+   satisfied ones alone), installs config and TLS files, then starts the service: with
+   ``--init systemd`` it installs the unit, ``daemon-reload``, ``enable``, ``restart`` (which
+   waits for the service's READY=1); with ``--init none`` it stops the previous process named
+   by the pidfile, runs ``pi-thimble check``, starts ``pi-thimble run`` detached (setsid) with
+   a pidfile and a log file. Every step that needs root uses ``sudo -n`` when the SSH user is
+   not root (systemd only). Re-running is safe: what is unchanged is kept, the service restarts.
+6. **alive**: a Zenoh session on this host connects to the device's endpoints
+   (multicast scouting off) and :class:`host.bridge.discovery.ThimbleDirectory` waits for the
+   device's liveliness token, its Info (firmware and protocol versions) and a State.
+
+Target layout (``--target-dir DIR`` roots all of it under DIR)::
+
+    /opt/pi-thimble/venv                  the virtual environment (bin/pi-thimble)
+    /opt/pi-thimble/wheels                the wheels installed, and requirements-pi.lock
+    /opt/pi-thimble/share/doc             deploy.md, device.md (the unit's Documentation=)
+    /etc/pi-thimble/thimble.toml          the device config
+    /etc/pi-thimble/tls/                  ca.pem, cert.pem, key.pem (key mode 0600)
+    /var/lib/pi-thimble                   state: calibration; pidfile and log with --init none
+    /etc/systemd/system/pi-thimble.service   (--init systemd; not moved by --target-dir)
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import importlib.resources
+import logging
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import zipfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+from host.controller.errors import ControllerError
+
+log = logging.getLogger(__name__)
+
+SERVICE_NAME = "pi-thimble"
+SERVICE_USER = "pi-thimble"
+#: device-node groups of Raspberry Pi OS (spidev, i2c-dev, gpiochip) and serial ports
+SERVICE_GROUPS = ("gpio", "spi", "i2c", "dialout")
+UNIT_PATH = "/etc/systemd/system/pi-thimble.service"
+INIT_SYSTEMS = ("systemd", "none")
+TLS_FILES = ("ca.pem", "cert.pem", "key.pem")
+#: the unit's default paths, replaced by the layout's
+DEFAULT_OPT, DEFAULT_ETC, DEFAULT_STATE = "/opt/pi-thimble", "/etc/pi-thimble", \
+    "/var/lib/pi-thimble"
+#: what the host-side build copies of the repository root for the host wheel
+HOST_WHEEL_PARTS = ("pyproject.toml", "host", "sim")
+_BUILD_IGNORE = shutil.ignore_patterns("build", "dist", "*.egg-info", "__pycache__", "*.pyc",
+                                       ".pytest_cache", ".ruff_cache")
+
+Printer = Callable[[str], None]
+
+
+class DeployError(ControllerError, RuntimeError):
+    """A deploy step failed; the message says which step and why."""
+
+
+# ----------------------------------------------------------------------------- layout
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where things go on the target; ``root`` "/" is the default layout."""
+
+    root: PurePosixPath = PurePosixPath("/")
+
+    def _under(self, path: str) -> PurePosixPath:
+        return self.root / path.lstrip("/")
+
+    @property
+    def opt(self) -> PurePosixPath:
+        return self._under(DEFAULT_OPT)
+
+    @property
+    def venv(self) -> PurePosixPath:
+        return self.opt / "venv"
+
+    @property
+    def wheels(self) -> PurePosixPath:
+        return self.opt / "wheels"
+
+    @property
+    def doc(self) -> PurePosixPath:
+        return self.opt / "share" / "doc"
+
+    @property
+    def etc(self) -> PurePosixPath:
+        return self._under(DEFAULT_ETC)
+
+    @property
+    def config(self) -> PurePosixPath:
+        return self.etc / "thimble.toml"
+
+    @property
+    def tls(self) -> PurePosixPath:
+        return self.etc / "tls"
+
+    @property
+    def state(self) -> PurePosixPath:
+        return self._under(DEFAULT_STATE)
+
+    @property
+    def pidfile(self) -> PurePosixPath:
+        return self.state / "pi-thimble.pid"
+
+    @property
+    def logfile(self) -> PurePosixPath:
+        return self.state / "pi-thimble.log"
+
+    @property
+    def executable(self) -> PurePosixPath:
+        return self.venv / "bin" / "pi-thimble"
+
+
+def render_unit(text: str, layout: Layout) -> str:
+    """The shipped unit with the layout's paths in place of /opt, /etc and /var/lib ones.
+
+    Outside the default layout the state directory is not systemd's StateDirectory
+    (/var/lib/pi-thimble), so it is added as a ReadWritePaths= line.
+    """
+    out = (text.replace(DEFAULT_OPT, str(layout.opt)).replace(DEFAULT_ETC, str(layout.etc))
+           .replace(DEFAULT_STATE, str(layout.state)))
+    if layout.state != PurePosixPath(DEFAULT_STATE):
+        out = out.replace("\nStateDirectory=pi-thimble\n",
+                          f"\nStateDirectory=pi-thimble\nReadWritePaths={layout.state}\n")
+    return out
+
+
+def shipped_unit() -> str:
+    """The unit file shipped in the pi_thimble package (pi_thimble/systemd/)."""
+    return (importlib.resources.files("pi_thimble") / "systemd" / "pi-thimble.service") \
+        .read_text("utf-8")
+
+
+# ----------------------------------------------------------------------------- wheels
+
+
+def firmware_source() -> Path:
+    """The ``firmware/`` folder of this checkout (where pi_thimble is installed editable)."""
+    import pi_thimble
+
+    src = Path(pi_thimble.__file__).resolve().parent.parent
+    if not (src / "pyproject.toml").is_file():
+        raise DeployError(f"wheel: no firmware/pyproject.toml next to {src / 'pi_thimble'} "
+                          "(not a source checkout): pass --wheel with a built pi-thimble wheel")
+    return src
+
+
+def repo_root() -> Path:
+    """The repository root (the folder holding ``firmware/`` and the host package)."""
+    return firmware_source().parent
+
+
+def build_wheel(source: Path, out_dir: Path, *, parts: Sequence[str] | None = None,
+                python: str = sys.executable, timeout: float = 300.0) -> Path:
+    """Build the wheel of the project at ``source`` into ``out_dir``; return its path.
+
+    The project (or only ``parts`` of it) is copied to a temporary directory first, so the
+    build leaves nothing in the source tree and two builds never share a build folder. Offline:
+    ``--no-deps --no-build-isolation --no-index`` with the running environment's setuptools.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="thimble-wheel-") as tmp:
+        src = Path(tmp) / "src"
+        if parts is None:
+            shutil.copytree(source, src, ignore=_BUILD_IGNORE)
+        else:
+            src.mkdir()
+            for p in parts:
+                s = source / p
+                if s.is_dir():
+                    shutil.copytree(s, src / p, ignore=_BUILD_IGNORE)
+                else:
+                    shutil.copy2(s, src / p)
+        built = Path(tmp) / "out"
+        cmd = [python, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
+               "--no-index", "--disable-pip-version-check", str(src), "-w", str(built)]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+        wheels = sorted(built.glob("*.whl")) if built.is_dir() else []
+        if r.returncode != 0 or len(wheels) != 1:
+            raise DeployError(f"wheel: building {source} failed ({shlex.join(cmd)}):\n"
+                              f"{r.stdout}{r.stderr}".rstrip())
+        dest = out_dir / wheels[0].name
+        shutil.copy2(wheels[0], dest)
+    return dest
+
+
+def wheel_digest(path: Path) -> str:
+    """SHA-256 over the wheel's member names and contents (not the zip's timestamps): two
+    builds of the same sources have the same digest."""
+    h = hashlib.sha256()
+    with zipfile.ZipFile(path) as z:
+        for name in sorted(z.namelist()):
+            h.update(name.encode("utf-8") + b"\0")
+            h.update(hashlib.sha256(z.read(name)).digest())
+    return h.hexdigest()
+
+
+def wheel_metadata(path: Path) -> dict[str, list[str]]:
+    """The wheel's METADATA headers, each a list of values (``Requires-Dist``, ``Name``...)."""
+    from email.parser import Parser
+
+    with zipfile.ZipFile(path) as z:
+        name = next(n for n in z.namelist() if n.endswith(".dist-info/METADATA"))
+        msg = Parser().parsestr(z.read(name).decode("utf-8"))
+    out: dict[str, list[str]] = {}
+    for k, v in msg.items():
+        out.setdefault(k, []).append(v)
+    return out
+
+
+def extras_for(cfg: Any) -> tuple[str, ...]:
+    """The pi-thimble extras a config needs: the drivers' bus libraries for ``backend = "pi"``
+    and the libraries of serial / CAN links (the emulator needs none)."""
+    from pi_thimble.config import CanLinkConfig, SerialLinkConfig
+
+    ex: set[str] = set()
+    hw = cfg.hardware
+    if hw.backend == "pi":
+        ex.add("spi" if hw.adc.chip == "mcp3008" else "i2c")
+        ex.add({"pca9685": "i2c", "maestro": "serial", "lgpio": "gpio"}[hw.servos.driver])
+    for lc in cfg.links:
+        if isinstance(lc, SerialLinkConfig):
+            ex.add("serial")
+        elif isinstance(lc, CanLinkConfig):
+            ex.add("can")
+    return tuple(sorted(ex))
+
+
+# ----------------------------------------------------------------------------- ssh
+
+
+@dataclass(frozen=True)
+class SshTarget:
+    """``[user@]host`` with the OpenSSH client options used for every call.
+
+    ``ssh_config``: a file for ``ssh -F`` (``/dev/null``: none; None: ssh's default lookup);
+    ``known_hosts``: a UserKnownHostsFile (None: ssh's default); ``options``: extra ``-o``
+    options (``StrictHostKeyChecking=yes``...). BatchMode is always on: no password prompt
+    ever, a missing key fails at once.
+    """
+
+    host: str
+    user: str | None = None
+    port: int | None = None
+    identity: str | None = None
+    ssh_config: str | None = None
+    known_hosts: str | None = None
+    options: tuple[str, ...] = ()
+    connect_timeout: float = 10.0
+
+    @classmethod
+    def parse(cls, spec: str, **kw: Any) -> SshTarget:
+        """``user@host`` or ``host`` (``[v6addr]`` allowed); DeployError if malformed."""
+        user, _, host = spec.rpartition("@")
+        host = host.strip("[]")
+        if not host or any(c.isspace() for c in spec) or spec.startswith("-"):
+            raise DeployError(f"target = {spec!r} is not allowed; allowed: [user@]host")
+        return cls(host=host, user=user or None, **kw)
+
+    def describe(self) -> str:
+        port = f":{self.port}" if self.port else ""
+        return f"{self.user + '@' if self.user else ''}{self.host}{port}"
+
+    def _options(self) -> list[str]:
+        o: list[str] = []
+        if self.ssh_config is not None:
+            o += ["-F", self.ssh_config]
+        o += ["-o", "BatchMode=yes", "-o", f"ConnectTimeout={max(1, round(self.connect_timeout))}"]
+        if not any(x.split("=", 1)[0].lower() == "stricthostkeychecking" for x in self.options):
+            o += ["-o", "StrictHostKeyChecking=accept-new"]
+        if self.known_hosts is not None:
+            o += ["-o", f"UserKnownHostsFile={self.known_hosts}"]
+        if self.identity is not None:
+            o += ["-i", self.identity, "-o", "IdentitiesOnly=yes"]
+        for x in self.options:
+            o += ["-o", x]
+        return o
+
+    def destination(self) -> str:
+        return f"{self.user}@{self.host}" if self.user else self.host
+
+    def ssh_argv(self, command: str) -> list[str]:
+        """``ssh ... dest -- command`` (command: one shell string run by the remote shell)."""
+        port = ["-p", str(self.port)] if self.port else []
+        return ["ssh", *self._options(), *port, self.destination(), "--", command]
+
+    def scp_argv(self, sources: Sequence[Path], remote_dir: str) -> list[str]:
+        """``scp`` the local files into ``remote_dir`` on the target."""
+        port = ["-P", str(self.port)] if self.port else []
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        dest = f"{self.user}@{host}" if self.user else host
+        return ["scp", "-q", *self._options(), *port, *map(str, sources), f"{dest}:{remote_dir}/"]
+
+
+def _run(argv: list[str], *, timeout: float, step: str, input_text: str | None = None,
+         echo: Printer | None = None) -> str:
+    """Run a local command (ssh/scp); its stdout (lines echoed as they come with ``echo``)."""
+    log.debug("run: %s", shlex.join(argv))
+    if echo is None:
+        try:
+            r = subprocess.run(argv, capture_output=True, text=True, timeout=timeout,
+                               input=input_text, stdin=None if input_text else subprocess.DEVNULL)
+        except subprocess.TimeoutExpired as exc:
+            raise DeployError(f"{step}: timed out after {timeout:g} s: {shlex.join(argv)}") \
+                from exc
+        if r.returncode != 0:
+            raise DeployError(f"{step}: failed (exit {r.returncode}): "
+                              f"{(r.stderr or r.stdout).strip()}")
+        return r.stdout
+    proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, bufsize=1)
+    lines: list[str] = []
+    deadline = time.monotonic() + timeout
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line)
+            echo(line.rstrip("\n"))
+            if time.monotonic() > deadline:
+                raise DeployError(f"{step}: timed out after {timeout:g} s")
+        rc = proc.wait(max(1.0, deadline - time.monotonic()))
+    except subprocess.TimeoutExpired as exc:
+        raise DeployError(f"{step}: timed out after {timeout:g} s") from exc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5.0)
+    if rc != 0:
+        tail = "".join(lines[-5:]).strip()
+        raise DeployError(f"{step}: failed on the target (exit {rc})" +
+                          (f": {tail.splitlines()[-1]}" if tail else ""))
+    return "".join(lines)
+
+
+# ----------------------------------------------------------------------------- plan
+
+
+@dataclass(frozen=True)
+class DeployOptions:
+    """What ``thimble-host deploy`` was asked to do (see its --help)."""
+
+    target: SshTarget
+    config: Path
+    layout: Layout = Layout()
+    init: str = "systemd"
+    credentials: Path | None = None
+    extra_wheels: tuple[Path, ...] = ()
+    wheel: Path | None = None  #: a pi-thimble wheel to use instead of building one
+    lock: Path | None = None  #: default: firmware/requirements-pi.lock
+    extras: tuple[str, ...] | None = None  #: default: from the config (extras_for)
+    python: str = "python3"  #: the target's interpreter for the venv
+    #: Zenoh flags for the alive check's session (``add_zenoh_arguments``: --connect,
+    #: --tls-dir...); None: connect to the endpoints derived from the config
+    zenoh_args: argparse.Namespace | None = None
+    alive_timeout: float = 30.0
+    install_timeout: float = 900.0
+    dry_run: bool = False
+
+
+@dataclass
+class DeployResult:
+    """What a deploy did (also printed as its summary)."""
+
+    target: str
+    device_id: int
+    wheel: str
+    digest: str
+    remote: dict[str, str] = field(default_factory=dict)  #: RESULT key=value from the target
+    alive: dict[str, Any] | None = None
+    seconds: float = 0.0
+
+
+def check_endpoints(cfg: Any, host: str) -> tuple[str, ...]:
+    """Where this host reaches the device: its Zenoh listen endpoints (an unspecified address
+    0.0.0.0 / [::] replaced by the SSH host) and, for a device that connects out to a router
+    or host, those endpoints too."""
+    from pi_thimble.config import ZenohLinkConfig
+
+    out: list[str] = []
+    for lc in cfg.links:
+        if not isinstance(lc, ZenohLinkConfig):
+            continue
+        for ep in lc.listen:
+            proto, _, addr = ep.partition("/")
+            hostpart, _, port = addr.rpartition(":")
+            if hostpart in ("0.0.0.0", "[::]", "::"):
+                h = f"[{host}]" if ":" in host else host
+                ep = f"{proto}/{h}:{port}"
+            out.append(ep)
+        out.extend(lc.connect)
+        break  # the first Zenoh link (the one --connect/--listen would override)
+    return tuple(dict.fromkeys(out))
+
+
+def _zenoh_prefix(cfg: Any) -> str | None:
+    from pi_thimble.config import ZenohLinkConfig
+
+    return next((lc.prefix for lc in cfg.links if isinstance(lc, ZenohLinkConfig)), None)
+
+
+def install_script(opts: DeployOptions, stage: str, wheel: str, digest: str,
+                   extra: Sequence[tuple[str, str]], tls: bool, docs: Sequence[str]) -> str:
+    """The POSIX sh script run on the target (from the staging directory ``stage``)."""
+    L = opts.layout
+    q = shlex.quote
+    extras = ",".join(opts.extras or ())
+    spec = f"{L.wheels}/{wheel}" + (f"[{extras}]" if extras else "")
+    v = {
+        "STAGE": stage, "OPT": str(L.opt), "VENV": str(L.venv), "WHEELS": str(L.wheels),
+        "DOC": str(L.doc), "ETC": str(L.etc), "CONFIG": str(L.config), "TLS": str(L.tls),
+        "STATE": str(L.state), "PIDFILE": str(L.pidfile), "LOGFILE": str(L.logfile),
+        "EXE": str(L.executable), "PY": opts.python, "INIT": opts.init, "SPEC": spec,
+        "SERVICE_USER": SERVICE_USER, "SERVICE_GROUPS": " ".join(SERVICE_GROUPS),
+        "UNIT_PATH": UNIT_PATH, "UNIT": f"{SERVICE_NAME}.service",
+    }
+    head = "\n".join(f"{k}={q(val)}" for k, val in v.items())
+    wheel_line = f"install_wheel {q(wheel)} {q(digest)}"
+    extra_lines = "\n".join(f"install_wheel {q(n)} {q(d)}" for n, d in extra)
+    docs_sh = "\n".join(f'run install -m 0644 "$STAGE/{q(d)}" "$DOC/{q(d)}"' for d in docs)
+    return f"""#!/bin/sh
+# generated by thimble-host deploy: install pi-thimble from the staging directory
+set -eu
+umask 022
+{head}
+say() {{ printf '%s\\n' "$*"; }}
+result() {{ printf 'RESULT %s\\n' "$*"; }}
+fail() {{ printf 'ERROR: %s\\n' "$*"; exit 1; }}
+SUDO=""
+if [ "$(id -u)" != 0 ]; then
+  if [ "$INIT" = systemd ]; then
+    sudo -n true 2>/dev/null \\
+      || fail "root needed for --init systemd: $(id -un) may not sudo without a password"
+    SUDO="sudo -n"
+  fi
+fi
+run() {{ $SUDO "$@"; }}
+# ---- layout
+run mkdir -p "$OPT" "$WHEELS" "$DOC" "$ETC" "$STATE" \\
+  || fail "cannot create $OPT, $ETC, $STATE as $(id -un)" \\
+          "(with --init none use a --target-dir it may write)"
+say "layout: $OPT, $ETC, $STATE"
+# ---- service user (systemd)
+if [ "$INIT" = systemd ]; then
+  for g in $SERVICE_GROUPS; do
+    getent group "$g" >/dev/null || {{ run groupadd --system "$g"; say "group $g: created"; }}
+  done
+  if id -u "$SERVICE_USER" >/dev/null 2>&1; then
+    say "user $SERVICE_USER: exists"
+  else
+    run useradd --system --user-group --home-dir "$STATE" --no-create-home \\
+      --shell /usr/sbin/nologin "$SERVICE_USER"
+    say "user $SERVICE_USER: created"
+  fi
+  run usermod -a -G "$(printf '%s' "$SERVICE_GROUPS" | tr ' ' ,)" "$SERVICE_USER"
+  run chown "$SERVICE_USER:$SERVICE_USER" "$STATE"
+  run chmod 0750 "$STATE"
+fi
+# ---- venv: kept while its Python is the target's
+command -v "$PY" >/dev/null 2>&1 || fail "$PY not found on the target (apt install python3-venv)"
+PYVER='import sys; print("%d.%d.%d" % sys.version_info[:3])'
+want=$("$PY" -c "$PYVER")
+have=$("$VENV/bin/python" -c "$PYVER" 2>/dev/null || true)
+if [ "$have" = "$want" ]; then
+  say "venv $VENV: kept (Python $have)"
+  result venv=kept
+else
+  [ -e "$VENV" ] && run rm -rf "$VENV"
+  run "$PY" -m venv "$VENV" || fail "$PY -m venv failed (apt install python3-venv)"
+  say "venv $VENV: created (Python $want)"
+  result venv=created
+fi
+pip_() {{ run "$VENV/bin/python" -m pip --disable-pip-version-check --no-input "$@"; }}
+# ---- wheels: reinstalled only when their content changed
+run mkdir -p "$VENV/.deploy"
+changed_wheels=0
+install_wheel() {{
+  run install -m 0644 "$STAGE/$1" "$WHEELS/$1"
+  if [ "$(cat "$VENV/.deploy/$1.digest" 2>/dev/null || true)" = "$2" ]; then
+    say "wheel $1: unchanged"
+  else
+    pip_ install --quiet --no-deps --force-reinstall "$WHEELS/$1"
+    printf '%s\\n' "$2" | run tee "$VENV/.deploy/$1.digest" >/dev/null
+    say "wheel $1: installed"
+    changed_wheels=$((changed_wheels + 1))
+  fi
+}}
+{wheel_line}
+# ---- dependencies, pinned by the lock (satisfied ones are left alone; the extra wheels come
+# after, with --no-deps, so their own requirements are not looked at)
+run install -m 0644 "$STAGE/requirements-pi.lock" "$WHEELS/requirements-pi.lock"
+out=$(pip_ install --no-warn-conflicts -c "$WHEELS/requirements-pi.lock" "$SPEC" 2>&1) \\
+  || {{ printf '%s\\n' "$out"; fail "pip install of the dependencies failed"; }}
+new=$(printf '%s\\n' "$out" | sed -n 's/^Successfully installed //p')
+if [ -n "$new" ]; then say "dependencies: installed $new"; else say "dependencies: unchanged"; fi
+result deps_changed=$(printf '%s' "$new" | wc -w)
+{extra_lines}
+result wheels_installed=$changed_wheels
+version=$("$VENV/bin/python" -c 'import pi_thimble; print(pi_thimble.__version__)')
+result version=$version
+{docs_sh}
+# ---- config and TLS files
+if cmp -s "$STAGE/thimble.toml" "$CONFIG"; then
+  say "config $CONFIG: unchanged"
+  result config=unchanged
+else
+  run install -m 0640 "$STAGE/thimble.toml" "$CONFIG"
+  say "config $CONFIG: updated"
+  result config=updated
+fi
+if [ "$INIT" = systemd ]; then run chown "root:$SERVICE_USER" "$CONFIG"; fi
+if [ {1 if tls else 0} = 1 ]; then
+  run mkdir -p "$TLS"
+  run chmod 0750 "$TLS"
+  run install -m 0644 "$STAGE/ca.pem" "$TLS/ca.pem"
+  run install -m 0644 "$STAGE/cert.pem" "$TLS/cert.pem"
+  run install -m 0600 "$STAGE/key.pem" "$TLS/key.pem"
+  if [ "$INIT" = systemd ]; then
+    run chown "root:$SERVICE_USER" "$TLS"
+    run chown "$SERVICE_USER:$SERVICE_USER" "$TLS/key.pem"
+  fi
+  say "tls: $TLS/ca.pem, cert.pem, key.pem (0600)"
+fi
+# ---- start
+if [ "$INIT" = systemd ]; then
+  command -v systemctl >/dev/null 2>&1 || fail "no systemctl on the target: use --init none"
+  run install -m 0644 "$STAGE/$UNIT" "$UNIT_PATH"
+  run systemctl daemon-reload
+  run systemctl enable "$UNIT" >/dev/null 2>&1
+  say "unit $UNIT_PATH: installed, enabled"
+  if ! run systemctl restart "$UNIT"; then
+    run systemctl status --no-pager --lines=0 "$UNIT" || true
+    run journalctl -u "$UNIT" -n 40 --no-pager || true
+    fail "systemctl restart $UNIT failed"
+  fi
+  pid=$(systemctl show -p MainPID --value "$UNIT")
+  say "service: restarted, $(systemctl is-active "$UNIT"), main pid $pid"
+  result pid=$pid
+else
+  if [ -f "$PIDFILE" ]; then
+    old=$(cat "$PIDFILE")
+    if [ -n "$old" ] && kill -0 "$old" 2>/dev/null \\
+        && tr '\\000' ' ' < "/proc/$old/cmdline" | grep -qF "$CONFIG"; then
+      kill -TERM "$old"
+      i=0
+      while kill -0 "$old" 2>/dev/null && [ $i -lt 100 ]; do sleep 0.1; i=$((i + 1)); done
+      if kill -0 "$old" 2>/dev/null; then
+        kill -KILL "$old"
+        say "previous process $old: killed (no exit 10 s after SIGTERM)"
+      else
+        say "previous process $old: stopped (SIGTERM)"
+      fi
+    else
+      say "pidfile $PIDFILE: stale (process $old gone), removed"
+    fi
+    rm -f "$PIDFILE"
+  fi
+  if ! "$EXE" check --config "$CONFIG" > "$STAGE/check.txt" 2>&1; then
+    cat "$STAGE/check.txt"
+    fail "pi-thimble check failed: not started"
+  fi
+  say "check: $(tail -n 1 "$STAGE/check.txt")"
+  setsid "$EXE" run --config "$CONFIG" >> "$LOGFILE" 2>&1 < /dev/null &
+  pid=$!
+  printf '%s\\n' "$pid" > "$PIDFILE"
+  sleep 1
+  if ! kill -0 "$pid" 2>/dev/null; then
+    tail -n 30 "$LOGFILE"
+    rm -f "$PIDFILE"
+    fail "pi-thimble run exited at once (log $LOGFILE)"
+  fi
+  say "service: started, pid $pid, pidfile $PIDFILE, log $LOGFILE"
+  result pid=$pid
+fi
+"""
+
+
+# ----------------------------------------------------------------------------- alive check
+
+
+def check_alive(endpoints: Sequence[str], prefix: str, device_id: int, timeout: float,
+                zenoh_args: argparse.Namespace | None = None) -> dict[str, Any] | None:
+    """Connect to ``endpoints`` (scouting off; the Zenoh flags in ``zenoh_args`` on top, e.g.
+    --connect or --tls-dir) and wait up to ``timeout`` [s] for the device's liveliness token,
+    its Info and a State; a summary dict, or None if it did not come."""
+    import zenoh
+    from pi_thimble.errors import ConfigError
+    from pi_thimble.zenoh_config import make_config
+
+    from host.bridge.discovery import ThimbleDirectory
+    from host.controller.commands.devices import settle_after_close, zenoh_config
+
+    try:
+        conf = (make_config(mode="peer", connect=list(endpoints)) if zenoh_args is None
+                else zenoh_config(zenoh_args, connect=tuple(endpoints)))
+    except ConfigError as exc:
+        raise DeployError(f"alive: the check's Zenoh session: {exc}") from exc
+    if zenoh_args is not None and zenoh_args.connect:
+        endpoints = list(zenoh_args.connect)
+    t0 = time.monotonic()
+    with zenoh.open(conf) as session, ThimbleDirectory(session, prefix) as directory:
+        entry = directory.wait_device(device_id, timeout)
+    settle_after_close()
+    if entry is None or entry.info is None or entry.state is None:
+        return None
+    i, s = entry.info, entry.state
+    return {"device_id": device_id, "name": i.name, "firmware_version": i.firmware_version,
+            "protocol_version": int(i.protocol_version), "mode": s.mode.name,
+            "reason": s.reason.name, "force_n": s.force, "after_s": time.monotonic() - t0,
+            "endpoints": list(endpoints)}
+
+
+# ----------------------------------------------------------------------------- deploy
+
+
+def _parse_results(text: str) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for line in text.splitlines():
+        if line.startswith("RESULT "):
+            k, _, val = line[7:].partition("=")
+            out[k.strip()] = val.strip()
+    return out
+
+
+def _docs() -> list[Path]:
+    try:
+        docs = repo_root() / "docs"
+    except DeployError:
+        return []
+    return [p for p in (docs / "deploy.md", docs / "device.md") if p.is_file()]
+
+
+def deploy(opts: DeployOptions, say: Printer = print) -> DeployResult:
+    """Run every step (module docstring), printing each; DeployError when one fails."""
+    from pi_thimble import config as pconfig
+    from pi_thimble.errors import ConfigError
+
+    t0 = time.monotonic()
+    if opts.init not in INIT_SYSTEMS:
+        raise DeployError(f"--init = {opts.init!r} is not allowed; allowed: {INIT_SYSTEMS}")
+    n = 6
+
+    # 1. config, before anything else
+    try:
+        cfg = pconfig.load(opts.config)
+    except ConfigError as exc:
+        raise DeployError(f"config {opts.config}: {exc} (nothing was copied)") from exc
+    except OSError as exc:
+        raise DeployError(f"config {opts.config}: cannot read it ({exc})") from exc
+    if opts.extras is None:
+        opts = dataclasses.replace(opts, extras=extras_for(cfg))
+    links = ", ".join(f"{lc.kind} " + (" ".join((*lc.listen, *lc.connect))
+                                        if lc.kind == "zenoh" else
+                                        getattr(lc, "url", getattr(lc, "channel", "")))
+                      for lc in cfg.links)
+    say(f"[1/{n}] config {opts.config}: valid - device {cfg.device.id} ({cfg.device.name}), "
+        f"{cfg.rates.loop_hz:g} Hz, hardware {cfg.hardware.backend}, links: {links or 'none'}")
+    creds: list[Path] = []
+    if opts.credentials is not None:
+        creds = [opts.credentials / f for f in TLS_FILES]
+        missing = [str(p) for p in creds if not p.is_file()]
+        if missing:
+            raise DeployError(f"--credentials {opts.credentials}: missing {', '.join(missing)} "
+                              f"(expected {', '.join(TLS_FILES)}, as written by "
+                              "`thimble-host keys issue <device>`)")
+    for w in opts.extra_wheels:
+        if not (w.is_file() and w.suffix == ".whl"):
+            raise DeployError(f"--extra-wheel {w}: not a wheel file")
+    lock = opts.lock or firmware_source() / "requirements-pi.lock"
+    if not lock.is_file():
+        raise DeployError(f"lock {lock}: not found")
+    prefix = _zenoh_prefix(cfg)
+    endpoints = check_endpoints(cfg, opts.target.host)
+    if opts.zenoh_args is not None and opts.zenoh_args.connect:
+        endpoints = tuple(opts.zenoh_args.connect)
+    layout = opts.layout
+
+    with tempfile.TemporaryDirectory(prefix="thimble-deploy-") as tmpd:
+        tmp = Path(tmpd)
+        # 2. wheel
+        if opts.dry_run:
+            wheel, digest = (opts.wheel or Path("pi_thimble-<version>-py3-none-any.whl")), "-"
+            say(f"[2/{n}] wheel: would build {firmware_source()} (dry run)")
+        else:
+            wheel = opts.wheel if opts.wheel is not None else build_wheel(firmware_source(), tmp)
+            digest = wheel_digest(wheel)
+            say(f"[2/{n}] wheel: {'using' if opts.wheel else 'built'} {wheel.name} "
+                f"({wheel.stat().st_size / 1e3:.0f} kB, digest {digest[:12]}), extras "
+                f"[{','.join(opts.extras or ()) or 'none'}]")
+        extra = [(w.name, "-" if opts.dry_run else wheel_digest(w)) for w in opts.extra_wheels]
+        for (name, d), w in zip(extra, opts.extra_wheels, strict=True):
+            say(f"       extra wheel {name} ({w.stat().st_size / 1e3:.0f} kB, digest {d[:12]}, "
+                "installed with --no-deps)")
+        result = DeployResult(target=opts.target.describe(), device_id=cfg.device.id,
+                              wheel=wheel.name, digest=digest)
+
+        # staged files
+        unit = tmp / f"{SERVICE_NAME}.service"
+        unit.write_text(render_unit(shipped_unit(), layout), "utf-8")
+        conf = tmp / "thimble.toml"
+        shutil.copyfile(opts.config, conf)
+        lock_copy = tmp / "requirements-pi.lock"
+        shutil.copyfile(lock, lock_copy)
+        docs = _docs()
+        files = [wheel, *opts.extra_wheels, lock_copy, conf, unit, *creds, *docs]
+
+        probe = ('set -e; stage=$(mktemp -d "${TMPDIR:-/tmp}/pi-thimble-deploy.XXXXXX"); '
+                 'echo "stage=$stage"; echo "user=$(id -un)"; echo "uid=$(id -u)"; '
+                 'echo "system=$(uname -sr) $(uname -m)"; '
+                 f'echo "python=$({shlex.quote(opts.python)} -c '
+                 '\'import sys; print(sys.version.split()[0])\' 2>/dev/null || echo none)"; '
+                 'echo "systemd=$(if [ -d /run/systemd/system ]; then echo yes; else echo no; '
+                 'fi)"')
+        if opts.dry_run:
+            stage = "<stage>"
+            say(f"[3/{n}] target {opts.target.describe()}: would run "
+                f"{shlex.join(opts.target.ssh_argv(probe))}")
+            say(f"[4/{n}] copy: would run {shlex.join(opts.target.scp_argv(files, stage))}")
+            script = install_script(opts, stage, wheel.name, digest, extra, bool(creds),
+                                    [d.name for d in docs])
+            say(f"[5/{n}] install: would run `sh {stage}/install.sh` on the target:")
+            for line in script.splitlines():
+                say(f"       | {line}")
+            say(f"[6/{n}] alive: would wait {opts.alive_timeout:g} s for device "
+                f"{cfg.device.id} on Zenoh via {', '.join(endpoints) or '(no Zenoh link)'}")
+            result.seconds = time.monotonic() - t0
+            return result
+
+        # 3. target
+        out = _run(opts.target.ssh_argv(probe), timeout=opts.target.connect_timeout + 30,
+                   step=f"target {opts.target.describe()}")
+        facts = dict(line.split("=", 1) for line in out.splitlines() if "=" in line)
+        stage = facts.get("stage", "")
+        if not stage.startswith("/"):
+            raise DeployError(f"target: no staging directory made ({out.strip()!r})")
+        say(f"[3/{n}] target {opts.target.describe()}: {facts.get('system')}, user "
+            f"{facts.get('user')} (uid {facts.get('uid')}), Python {facts.get('python')}, "
+            f"systemd {facts.get('systemd')}; init {opts.init}; layout root {layout.root}")
+        if facts.get("python") == "none":
+            raise DeployError(f"target: {opts.python} not found (install python3 and "
+                              "python3-venv on the target)")
+        if opts.init == "systemd" and facts.get("systemd") != "yes":
+            raise DeployError("target: systemd is not running there; use --init none")
+        try:
+            # 4. copy
+            script = tmp / "install.sh"
+            script.write_text(install_script(opts, stage, wheel.name, digest, extra,
+                                             bool(creds), [d.name for d in docs]), "utf-8")
+            files.append(script)
+            _run(opts.target.scp_argv(files, stage), timeout=300.0, step="copy")
+            size = sum(p.stat().st_size for p in files)
+            say(f"[4/{n}] copy: {len(files)} files ({size / 1e3:.0f} kB) to {stage}: "
+                + ", ".join(p.name for p in files))
+            # 5. install and start
+            say(f"[5/{n}] install on the target:")
+            text = _run(opts.target.ssh_argv(f"sh {shlex.quote(stage)}/install.sh"),
+                        timeout=opts.install_timeout, step="install",
+                        echo=lambda line: None if line.startswith("RESULT ") else
+                        say(f"       {line}"))
+            result.remote = _parse_results(text)
+        finally:
+            try:
+                _run(opts.target.ssh_argv(f"rm -rf {shlex.quote(stage)}"), timeout=60.0,
+                     step="clean-up")
+            except DeployError as exc:
+                log.warning("staging directory %s left on the target: %s", stage, exc)
+
+    # 6. alive
+    if prefix is None or not endpoints:
+        say(f"[6/{n}] alive: not checked (no Zenoh link in the config)")
+    else:
+        alive = check_alive(endpoints, prefix, cfg.device.id, opts.alive_timeout,
+                            opts.zenoh_args)
+        if alive is None:
+            raise DeployError(
+                f"alive: device {cfg.device.id} not seen on Zenoh via {', '.join(endpoints)} "
+                f"within {opts.alive_timeout:g} s (token, Info and a State expected); "
+                + ("see `journalctl -u pi-thimble` on the target" if opts.init == "systemd"
+                   else f"see {layout.logfile} on the target"))
+        result.alive = alive
+        say(f"[6/{n}] alive: device {cfg.device.id} ({alive['name']}) on Zenoh via "
+            f"{', '.join(endpoints)} after {alive['after_s']:.1f} s: mode {alive['mode']} "
+            f"({alive['reason']}), firmware {alive['firmware_version']}, protocol "
+            f"{alive['protocol_version']}")
+    result.seconds = time.monotonic() - t0
+    r = result.remote
+    say(f"deployed pi-thimble {r.get('version', '?')} to {result.target} in "
+        f"{result.seconds:.1f} s: venv {r.get('venv', '?')}, wheels installed "
+        f"{r.get('wheels_installed', '?')}, dependencies changed {r.get('deps_changed', '?')}, "
+        f"config {r.get('config', '?')}, pid {r.get('pid', '?')}, "
+        + ("alive" if result.alive else "alive not checked"))
+    return result
