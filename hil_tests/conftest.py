@@ -702,3 +702,14 @@ def state_within_limits(st: State, tilt_max: float = 0.5235987755982988,
     """A State's applied pose and pulses within the device's [limits] (the defaults)."""
     return (abs(st.alpha) <= tilt_max + 1e-6 and abs(st.beta) <= tilt_max + 1e-6
             and -1e-9 <= st.d <= d_max + 1e-9 and pulses_within(st.pulses_us))
+
+
+@pytest.fixture
+def hil() -> Any:
+    """The suite's helpers and settings (tests cannot import conftest under importlib mode)."""
+    import types
+
+    return types.SimpleNamespace(
+        on_pi=ON_PI, prefix=TEAM_PREFIX, pi_skip=pi_skip, pulses_within=pulses_within,
+        state_within_limits=state_within_limits, StatusWatch=StatusWatch,
+        watchdog_s=TEAM_WATCHDOG_S, safe_ramp_s=TEAM_SAFE_RAMP_S)

@@ -1,0 +1,189 @@
+"""Issue 7, the network between host and thimbles, in real processes:
+
+- a Zenoh router (`thimble-host router`) between them, SIGKILLed and restarted on the same
+  endpoint → data flows again within 5 s in both directions, no other process restarted;
+- a fault-injecting link (`python -m sim.faultlink`: delay 20 ± 5 ms, 5 % loss, reordering,
+  duplicates, a 2 s blackout) → the pick and place succeeds (no drop), no command outside the
+  limits (every State and what the emulated servo chips received), the devices go SAFE during
+  the blackout and come back ACTIVE after it.
+
+Intervals are on device timestamps or the test's monotonic clock, which is the devices' clock
+on one machine; the host's receive times come from its recording (session time + the offset
+measured from the recorded state ages).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import statistics
+import time
+
+import pytest
+from pi_thimble import kinematics, limits
+from pi_thimble.protocol import Mode, ModeReason, Reject
+
+pytestmark = pytest.mark.timeout(240)
+
+SAFE_PULSES = limits.limit_pulses(
+    kinematics.rest_pulses(kinematics.PlatformGeometry()).tolist(), 1000.0, 2000.0).pulses_us
+
+
+def _wait_port(port: int, proc, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.alive(), proc.log()
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise AssertionError(f"nothing listens on {port} within {timeout} s:\n{proc.log()}")
+
+
+def _mono_offset(states: list[tuple[float, dict]]) -> float:
+    """Host monotonic minus session time (t_rx ≈ t_device on loopback; t_rx + age = poll)."""
+    xs = [s["t_device"] + s["age"] - t for t, s in states if s["age"] == s["age"]]
+    return statistics.median(xs[: max(1, len(xs) // 2)])
+
+
+def _wait_grasp(obs, team, run, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    for th in team:
+        while True:
+            assert run.alive(), f"host run ended early:\n{run.log()[-3000:]}"
+            try:
+                obs.wait_for(th.device_id, lambda s: s.mode == Mode.ACTIVE and s.d > 1e-3,
+                             timeout=0.5)
+                break
+            except AssertionError:
+                if time.monotonic() > deadline:
+                    raise
+
+
+def test_router_killed_and_restarted_data_flows_again_within_5s(
+        team_factory, host_run_factory, observer_factory, proc_factory, free_port_factory,
+        hil, record_property) -> None:
+    hil.pi_skip("the Pi's own config would have to connect to this router")
+    rport = free_port_factory()
+    rep = f"tcp/127.0.0.1:{rport}"
+    router = proc_factory("router", ["host.controller.cli", "router", "--listen", rep])
+    _wait_port(rport, router)
+    # host and thimbles reach each other only through the router: clients
+    team = team_factory(mode="client", connect=(rep,))
+    pids = {t.name: t.service.proc.pid for t in team}
+    obs = observer_factory([rep], mode="client")
+    run = host_run_factory(team, connect=[rep], mode="client", duration=14.0)
+    _wait_grasp(obs, team, run)
+    time.sleep(0.5)
+    t_kill = router.kill()
+    time.sleep(1.0)
+    t_restart = router.restart()
+    obs_back = {t.name: obs.wait_for(t.device_id, lambda s: True, timeout=15.0,
+                                     since=t_restart)[0] - t_restart for t in team}
+    summary = run.wait(timeout=150.0)
+    m, rec = run.metrics()
+    figures: dict[str, dict[str, float]] = {}
+    for th in team:
+        states = rec[f"/thimble/{th.name}/state"]
+        off = _mono_offset(states)
+        before = [s for t, s in states if s["t_device"] < t_kill]
+        new = [(t, s) for t, s in states if s["t_device"] > t_restart]
+        assert new, f"{th.name}: nothing reached the host after the router's restart"
+        active = [(t, s) for t, s in new if s["mode"] == int(Mode.ACTIVE)]
+        assert active, f"{th.name}: no command reached the device after the restart"
+        f = {"state_at_host_s": new[0][0] + off - t_restart,  # device → host
+             "active_state_at_host_s": active[0][0] + off - t_restart,  # host → device → host
+             "observer_s": obs_back[th.name],
+             "watchdog_trips_during_outage": new[-1][1]["watchdog_trips"]
+             - before[-1]["watchdog_trips"]}
+        figures[th.name] = f
+        assert f["state_at_host_s"] <= 5.0, (th.name, f)
+        assert f["active_state_at_host_s"] <= 5.0, (th.name, f)
+        assert f["watchdog_trips_during_outage"] >= 1  # the devices went SAFE meanwhile
+        # nothing restarted but the router
+        assert th.service.alive() and th.service.proc.pid == pids[th.name]
+    print("router restart:", figures, "object_dropped:", m["object_dropped"])
+    record_property("router_restart", figures)
+    assert summary["thimbles"]["thumb"]["lost_events"] >= 1
+    assert not m["object_dropped"]
+    assert router.stop() == 0, router.log()
+
+
+def test_fault_link_no_drop_limits_kept_safe_in_blackout(
+        team_factory, host_run_factory, observer_factory, proc_factory, free_port_factory,
+        hil, tmp_path, record_property) -> None:
+    team = team_factory()
+    hport = free_port_factory()
+    stats_path = tmp_path / "faultlink.json"
+    blackout = (7.0, 2.0)  # [s] after the host's first command: while the team carries
+    argv = ["sim.faultlink", "--listen", f"tcp/127.0.0.1:{hport}", "--prefix", hil.prefix,
+            "--delay-ms", "20", "--jitter-ms", "5", "--loss", "0.05", "--reorder", "0.05",
+            "--duplicate", "0.02", "--blackout", f"{blackout[0]}:{blackout[1]}",
+            "--seed", "7", "--stats-file", str(stats_path)]
+    for t in team:
+        argv += ["--connect", t.endpoint]
+    link = proc_factory("faultlink", argv)
+    _wait_port(hport, link)
+    obs = observer_factory([t.endpoint for t in team])  # directly: sees every State
+    emulated = [t.service for t in team if t.emulated]
+    watch = hil.StatusWatch(emulated)
+    base = {}
+    for t in team:
+        base[t.device_id] = obs.wait_for(t.device_id, lambda s: True, timeout=30.0)[1]
+    run = host_run_factory(team, connect=[f"tcp/127.0.0.1:{hport}"])
+    try:
+        summary = run.wait(timeout=150.0)
+    finally:
+        chip = watch.stop()
+    t_end = time.monotonic() - 1.0  # before the host's last command (its exit takes longer)
+    assert link.stop() == 0, link.log()
+    fl = json.loads(stats_path.read_text())
+    m, rec = run.metrics()
+    bo0, bo1 = fl["blackouts_mono"][0]
+    figures: dict[str, dict] = {"faultlink": {d: {k: fl[d][k] for k in
+                                                  ("received", "forwarded", "lost", "blackout",
+                                                   "reordered", "duplicated", "delay_ms")}
+                                              for d in ("cmd", "state")}}
+    for th in team:
+        sts = [s for _, s in obs.of(th.device_id)]
+        assert all(hil.state_within_limits(s) for s in sts), th.name
+        in_bo = [s for s in sts if bo0 <= s.t_device <= bo1 + 0.05]
+        first_safe = next(s for s in in_bo if s.mode == Mode.SAFE)
+        at_rest = next(s for s in in_bo if s.mode == Mode.SAFE and s.d == 0.0 and all(
+            abs(p - q) < 0.01 for p, q in zip(s.pulses_us, SAFE_PULSES, strict=True)))
+        back = next(s for s in sts if s.t_device > bo1 and s.mode == Mode.ACTIVE)
+        last = sts[-1]
+        rej = {r.name: last.rejected[r] - base[th.device_id].rejected[r] for r in Reject}
+        f = {"safe_after_blackout_start_ms": 1e3 * (first_safe.t_device - bo0),
+             "safe_pose_after_blackout_start_ms": 1e3 * (at_rest.t_device - bo0),
+             "active_after_blackout_end_ms": 1e3 * (back.t_device - bo1),
+             "safe_states_outside_blackout": sum(s.mode == Mode.SAFE and not
+                                                 bo0 <= s.t_device <= bo1 + 0.2
+                                                 for s in sts if bo0 - 5.0 < s.t_device < t_end),
+             "rejected": {k: v for k, v in rej.items() if v},
+             "states_lost_at_host": summary["thimbles"][th.name]["states_lost"]}
+        figures[th.name] = f
+        assert first_safe.reason == ModeReason.WATCHDOG
+        # the device's rule (watchdog 50 ms, then the ramp), from the blackout's start; the
+        # last command forwarded before it may still be ≤ 25 ms on its way: +25 ms
+        assert f["safe_after_blackout_start_ms"] <= 50.0 + 25.0 + 25.0, f
+        assert f["safe_pose_after_blackout_start_ms"] <= 100.0 + 25.0, f
+        assert all(s.mode == Mode.SAFE for s in sts if at_rest.t_device <= s.t_device <= bo1)
+        assert f["active_after_blackout_end_ms"] <= 1000.0, f
+        # the duplicates and reordered commands were caught, nothing else rejected
+        caught = rej["DUPLICATE"] + rej["STALE"]
+        assert 0 < caught <= fl["cmd"]["duplicated"] + fl["cmd"]["reordered"], rej
+        assert {k for k, v in rej.items() if v} <= {"DUPLICATE", "STALE"}, rej
+    for dev, samples in chip.items():  # what the emulated servo chips actually received
+        assert samples, dev
+        assert all(hil.pulses_within(s["pulses_us"]) for s in samples), dev
+        figures.setdefault("chip_samples", {})[dev] = len(samples)
+    figures["object_dropped"] = m["object_dropped"]
+    figures["place_error_m"] = m["place_error"]
+    print("fault link:", figures)
+    record_property("fault_link", figures)
+    assert fl["cmd"]["lost"] > 0 and fl["cmd"]["reordered"] > 0 and fl["cmd"]["duplicated"] > 0
+    assert fl["state"]["lost"] > 0 and fl["cmd"]["blackout"] > 100  # 2 s of two thimbles
+    assert 15.0 <= fl["cmd"]["delay_ms"]["min"] and fl["cmd"]["delay_ms"]["mean"] <= 30.0
+    assert not m["object_dropped"]
+    assert m["place_error"] <= 0.02, m["place_error"]
