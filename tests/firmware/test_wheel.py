@@ -1,0 +1,124 @@
+"""The pi-thimble wheel: built offline from firmware/, only its light dependencies in METADATA,
+installable into a clean venv (constrained by firmware/requirements-pi.lock) that then holds no
+host dependency, runs `pi-thimble --help`, and refuses `--hardware emulated` with one clear line
+(the emulator lives in the host package). That the emulated service runs from the host's
+environment is what every HIL test does (hil_tests/conftest.py start_service)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+import zipfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from host.controller.deploy import build_wheel, firmware_source, wheel_digest, wheel_metadata
+
+pytestmark = pytest.mark.timeout(300)
+
+FIRMWARE = firmware_source()
+LOCK = FIRMWARE / "requirements-pi.lock"
+#: distributions that must never reach the Pi (host, simulation, plotting, recording, mocap)
+HOST_ONLY = ("mujoco", "matplotlib", "mcap", "qtm-rt", "qtm_rt", "thimble-host", "thimble_host",
+             "psutil", "cryptography", "schemdraw", "pytest", "hypothesis", "ruff")
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return build_wheel(FIRMWARE, tmp_path_factory.mktemp("wheel"))
+
+
+@dataclass
+class CleanVenv:
+    path: Path
+    install_s: float
+
+    def bin(self, name: str) -> str:
+        return str(self.path / "bin" / name)
+
+
+@pytest.fixture(scope="module")
+def clean_venv(wheel: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[CleanVenv]:
+    """A fresh venv (no system site packages) with the wheel and its deps from PyPI, pinned by
+    the Pi lock; built once per session."""
+    venv = tmp_path_factory.mktemp("cleanvenv") / "venv"
+    t0 = time.monotonic()
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
+    r = subprocess.run([str(venv / "bin/python"), "-m", "pip", "install", "--quiet",
+                        "--disable-pip-version-check", "-c", str(LOCK), str(wheel)],
+                       capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stdout + r.stderr
+    yield CleanVenv(venv, time.monotonic() - t0)
+
+
+def test_metadata_lists_only_the_light_dependencies(wheel: Path) -> None:
+    meta = wheel_metadata(wheel)
+    assert meta["Name"] == ["pi-thimble"]
+    reqs = meta.get("Requires-Dist", [])
+    unconditional = sorted(r for r in reqs if "extra ==" not in r)
+    assert unconditional == ["eclipse-zenoh==1.10.2", "numpy>=1.24"], unconditional
+    extras = {r.split(";")[0].strip() for r in reqs if "extra ==" in r}
+    assert {e.split("==")[0] for e in extras} == {"spidev", "smbus2", "pyserial", "python-can",
+                                                 "lgpio"}
+    text = " ".join(reqs).lower()
+    for banned in HOST_ONLY:
+        assert banned not in text, banned
+    # every pin in the extras is the lock's pin
+    lock = {ln.split("==")[0].lower(): ln.strip() for ln in LOCK.read_text().splitlines()
+            if "==" in ln and not ln.startswith("#")}
+    for e in extras:
+        assert lock[e.split("==")[0].lower()] == e, e
+
+
+def test_wheel_holds_the_package_and_its_unit_only(wheel: Path) -> None:
+    names = zipfile.ZipFile(wheel).namelist()
+    tops = {n.split("/")[0] for n in names}
+    assert tops == {"pi_thimble", f"{wheel.name.split('-')[0]}-{wheel.name.split('-')[1]}"
+                    ".dist-info"}, tops
+    assert "pi_thimble/systemd/pi-thimble.service" in names
+    assert "pi_thimble/default.toml" in names and "pi_thimble/sdnotify.py" in names
+
+
+def test_the_digest_ignores_build_timestamps(wheel: Path, tmp_path: Path) -> None:
+    again = build_wheel(FIRMWARE, tmp_path)
+    assert wheel_digest(again) == wheel_digest(wheel)
+
+
+def test_clean_venv_has_no_host_dependency(clean_venv: CleanVenv) -> None:
+    r = subprocess.run([clean_venv.bin("python"), "-m", "pip", "list", "--format=freeze",
+                        "--disable-pip-version-check"], capture_output=True, text=True,
+                       timeout=60, check=True)
+    names = {ln.split("==")[0].lower() for ln in r.stdout.splitlines() if ln}
+    for banned in HOST_ONLY:
+        assert banned not in names, banned
+    assert {"pi-thimble", "eclipse-zenoh", "numpy"} <= names
+    # nothing beyond the wheel, its two dependencies and the venv's own tools
+    assert names - {"pi-thimble", "eclipse-zenoh", "numpy", "pip", "setuptools", "wheel"} == \
+        set(), names
+    print(f"clean venv + wheel install: {clean_venv.install_s:.1f} s")
+
+
+def test_clean_venv_runs_the_cli(clean_venv: CleanVenv, tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
+    r = subprocess.run([clean_venv.bin("pi-thimble"), "--help"], capture_output=True, text=True,
+                       timeout=60, env=env, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "run" in r.stdout and "check" in r.stdout and "calibrate" in r.stdout
+    # no sim package here: --hardware emulated is refused with one line naming the field
+    r = subprocess.run([clean_venv.bin("pi-thimble"), "run", "--hardware", "emulated"],
+                       capture_output=True, text=True, timeout=60, env=env, cwd=tmp_path)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "Traceback" not in r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("pi-thimble run: ") and "hardware.backend" in last, r.stderr
+    assert "'emulated'" in last and "sim" in last, last
+    # the real backend without the buses fails cleanly as well (no spidev/smbus2 here)
+    r = subprocess.run([clean_venv.bin("pi-thimble"), "check", "--hardware", "pi"],
+                       capture_output=True, text=True, timeout=60, env=env, cwd=tmp_path)
+    assert r.returncode == 1 and "FAILED" in r.stdout and "Traceback" not in r.stderr, \
+        r.stdout + r.stderr
