@@ -465,10 +465,13 @@ class DeviceService:
 
     def _pulses_for(self, pose: kinematics.Pose) -> tuple[tuple[float, float, float], bool]:
         lim = self.limits
-        ik = kinematics.inverse_kinematics(self.cfg.geometry, pose.alpha, pose.beta, pose.d)
-        pr = limits.limit_pulses(ik.pulses_us.tolist(), lim.pulse_min_us, lim.pulse_max_us)
+        # plain-float IK (the same model as kinematics.inverse_kinematics, several times
+        # cheaper per pose: it sits on every command's path to the servos)
+        ik_pulses, in_range = kinematics.pulses_for_pose(self.cfg.geometry, pose.alpha,
+                                                         pose.beta, pose.d)
+        pr = limits.limit_pulses(ik_pulses, lim.pulse_min_us, lim.pulse_max_us)
         p = pr.pulses_us
-        return (p[0], p[1], p[2]), pr.saturated or not ik.in_range
+        return (p[0], p[1], p[2]), pr.saturated or not in_range
 
     def _write(self, pulses: Sequence[float], now: float, force: bool = False) -> None:
         p = (pulses[0], pulses[1], pulses[2])

@@ -264,6 +264,42 @@ def inverse_kinematics(g: PlatformGeometry, alpha: float, beta: float, d: float)
     return IkResult(lengths, angles, pulses, in_range)
 
 
+def _scalar_constants(g: PlatformGeometry) -> tuple[tuple[float, ...], ...]:
+    """Per-wire constants of :func:`pulses_for_pose` as plain floats (cached on ``g``):
+    (vertex x, vertex y, anchor x, anchor y, anchor z − rest height, rest length, φ_0,
+    pulse at φ = 0, direction / rad_per_us) for each wire."""
+    c = g.__dict__.get("_scalar_ik")
+    if c is None:
+        vp, ab, lr = g.vertices_p(), g.anchors_b(), rest_lengths(g)
+        c = tuple((float(vp[i, 0]), float(vp[i, 1]), float(ab[i, 0]), float(ab[i, 1]),
+                   float(ab[i, 2]) - g.rest_height_m, float(lr[i]), g.zero_angle_rad[i],
+                   g.center_us[i], g.direction[i] / g.rad_per_us) for i in range(3))
+        object.__setattr__(g, "_scalar_ik", c)
+    return c
+
+
+def pulses_for_pose(g: PlatformGeometry, alpha: float, beta: float,
+                    d: float) -> tuple[tuple[float, float, float], bool]:
+    """(α [rad], β [rad], d [m]) → the three servo pulses [µs] and whether every pull-in angle
+    is within the servo travel: the same model and result as :func:`inverse_kinematics`
+    (agrees to ~1e-12 µs), in plain floats — several times cheaper for one pose, which is
+    what the device computes for each command (no per-call numpy dispatch)."""
+    ca, sa, cb, sb = math.cos(alpha), math.sin(alpha), math.cos(beta), math.sin(beta)
+    inv_r = 1.0 / g.spool_radius_m
+    lo, hi = g.angle_min_rad, g.angle_max_rad
+    out: list[float] = []
+    ok = True
+    for vx, vy, ax, ay, az, l_rest, phi0, c_us, k in _scalar_constants(g):
+        # vertex in {b}: R_x(α) R_y(β) (vx, vy, 0) + (0, 0, rest + d); wire = anchor − vertex
+        wx = ax - cb * vx
+        wy = ay - (sa * sb * vx + ca * vy)
+        wz = az - (-ca * sb * vx + sa * vy + d)
+        phi = phi0 + (l_rest - math.sqrt(wx * wx + wy * wy + wz * wz)) * inv_r
+        ok = ok and lo <= phi <= hi
+        out.append(c_us + k * phi)
+    return (out[0], out[1], out[2]), ok
+
+
 def rest_pulses(g: PlatformGeometry) -> np.ndarray:
     """Pulses of the rest (safe) pose α = β = d = 0 [µs]  # (3,)."""
     return angles_to_pulses(g, np.asarray(g.zero_angle_rad))
