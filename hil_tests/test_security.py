@@ -45,7 +45,10 @@ def _helpers() -> Any:
 H = _helpers()
 
 
-def device_toml(tmp: Path, endpoint: str, creds: Path) -> str:
+def device_toml(tmp: Path, endpoint: str, creds: Path, *, connect: str = "",
+                command_from: str = '"pt-host"', mode: str = "peer") -> str:
+    listen = f'"{endpoint}"' if endpoint else ""
+    conn = f'"{connect}"' if connect else ""
     return f"""
 calibration_path = "{tmp / 'calibration.json'}"
 [device]
@@ -55,8 +58,9 @@ name = "sec"
 loop_hz = 100.0
 [[links]]
 type = "zenoh"
-mode = "peer"
-listen = ["{endpoint}"]
+mode = "{mode}"
+listen = [{listen}]
+connect = [{conn}]
 prefix = "{PREFIX}"
 security = "mtls"
 [links.tls]
@@ -65,7 +69,7 @@ cert = "{creds / 'cert.pem'}"
 key = "{creds / 'key.pem'}"
 [links.acl]
 enabled = true
-command_from = ["pt-host"]
+command_from = [{command_from}]
 [hardware]
 backend = "emulated"
 [hardware.emulator]
@@ -77,11 +81,13 @@ status_file = "{tmp / 'status.json'}"
 class Device:
     """The service process; stopped (SIGTERM, then kill) by the fixture."""
 
-    def __init__(self, tmp: Path, creds: Path) -> None:
+    def __init__(self, tmp: Path, creds: Path, *, router: str = "") -> None:
         self.tmp = tmp
-        self.endpoint = f"tls/127.0.0.1:{H.free_port()}"
+        self.endpoint = "" if router else f"tls/127.0.0.1:{H.free_port()}"
         cfg = tmp / "device.toml"
-        cfg.write_text(device_toml(tmp, self.endpoint, creds))
+        cfg.write_text(device_toml(tmp, self.endpoint, creds, connect=router,
+                                   command_from='"pt-host", "pt-router-lab"' if router
+                                   else '"pt-host"', mode="client" if router else "peer"))
         self.log_path = tmp / "service.log"
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         with open(self.log_path, "wb") as logf:
@@ -156,11 +162,11 @@ def attack(conf: Any, seconds: float = 1.0, seq0: int = 1) -> int:
         s.close()
 
 
-def host_config(pki: Any, endpoint: str) -> Any:
+def host_config(pki: Any, endpoint: str, *extra: str) -> Any:
     ap = argparse.ArgumentParser()
     zenoh_config.add_zenoh_arguments(ap)
     return zenoh_config.config_from(
-        ap.parse_args(["--tls-dir", str(pki.root), "--connect", endpoint]), None)
+        ap.parse_args(["--tls-dir", str(pki.root), "--connect", endpoint, *extra]), None)
 
 
 def test_only_the_authorised_host_gets_commands_to_the_servos(device: Device, pki: Any) -> None:
@@ -245,3 +251,77 @@ def test_check_warns_loudly_without_authentication_off_loopback(tmp_path: Path) 
     r = subprocess.run([sys.executable, "-m", "pi_thimble.cli", "check", "--config", str(cfg)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "links[0].security" in r.stderr, r.stderr
+
+
+def _command_until_moved(host: Any, device: Device, rest: list[float], states: list[State],
+                         timeout: float = 15.0) -> int:
+    """Send commands at ~100 Hz until the chip's pulses move and a State is ACTIVE; returns
+    how many were sent (AssertionError on timeout)."""
+    n = 0
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        n += 1
+        host.send(Command(device_id=DEVICE_ID, seq=n, t_host=time.monotonic(), alpha=0.1,
+                          beta=0.0, d=0.002, ttl=1.0, mode=CommandMode.POSE))
+        time.sleep(0.01)
+        if n % 20 == 0 and device.pulses() != rest and any(s.mode == Mode.ACTIVE
+                                                            for s in states):
+            return n
+    raise AssertionError(f"the authorised host could not command the thimble:\n{device.log()}")
+
+
+def test_through_a_router_only_the_host_commands(tmp_path: Path, pki: Any) -> None:
+    """Host and thimble both connect to `thimble-host router` (mutual TLS, the router's ACL);
+    the thimble accepts commands from pt-host and the router (which forwards only the host's):
+    a thimble certificate connected to the router cannot get a command through."""
+    from pi_thimble.links.zenoh_link import ZenohLink
+
+    rep = f"tls/127.0.0.1:{H.free_port()}"
+    router_log = tmp_path / "router.log"
+    with open(router_log, "wb") as f:
+        router = subprocess.Popen(
+            [sys.executable, "-m", "host.controller.cli", "router", "--listen", rep,
+             "--tls-dir", str(pki.router)], stdout=f, stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL)
+    device = None
+    host = None
+    try:
+        deadline = time.monotonic() + 30.0
+        while '"router"' not in router_log.read_text():  # it prints its endpoints when up
+            assert router.poll() is None, router_log.read_text()
+            assert time.monotonic() < deadline, router_log.read_text()
+            time.sleep(0.05)
+        (tmp_path / "svc").mkdir()
+        device = Device(tmp_path / "svc", pki.device, router=rep)
+        states: list[State] = []
+        host = ZenohLink(host_config(pki, rep, "--mode", "client"), prefix=PREFIX, role="host",
+                         device_id=DEVICE_ID,
+                         on_message=lambda m: states.append(m) if isinstance(m, State) else None)
+        deadline = time.monotonic() + 30.0
+        while not states:
+            assert device.proc.poll() is None, device.log()
+            assert router.poll() is None, router_log.read_text()
+            assert time.monotonic() < deadline, f"no State through the router:\n{device.log()}"
+            time.sleep(0.02)
+        rest = device.pulses()
+        n0 = len(states)
+        for i, who in enumerate(("other_device", "device")):
+            assert attack(H.zenoh_peer_config([rep], pki.files(who)), 1.0,
+                          seq0=1000 * (i + 1)) > 20
+            assert device.pulses() == rest, f"{who} through the router: the servos moved"
+        assert not any(s.mode == Mode.ACTIVE for s in states[n0:])
+        n_host = _command_until_moved(host, device, rest, states)
+    finally:
+        if host is not None:
+            host.close()
+        code = device.stop() if device is not None else None
+        router.send_signal(signal.SIGTERM)
+        try:
+            router.wait(10.0)
+        except subprocess.TimeoutExpired:
+            router.kill()
+            router.wait(5.0)
+    assert code == 0 and device is not None
+    assert 0 < device.commands_applied() <= n_host
+    text = device.log() + router_log.read_text()
+    assert not any(m in text for m in H.PEM_MARKERS)

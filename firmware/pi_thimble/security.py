@@ -212,25 +212,42 @@ def host_acl(prefix: str, host_cns: Sequence[str], device_cns: Sequence[str]
             "subjects": subjects, "policies": policies}
 
 
-def keys_dir_identity(root: str | Path, name: str | None = None
-                      ) -> tuple[Path, list[str], list[str]]:
-    """For a keys directory (host.bridge.pki layout) or an identity directory: the identity's
-    folder, the host/router CNs allowed to command, the thimble CNs allowed to publish state.
+def _keys_root_of(ident: Path) -> Path | None:
+    """The keys root an identity folder sits in (``<root>/host``, ``<root>/hosts/<n>``,
+    ``<root>/devices/<n>``, ``<root>/routers/<n>``), when it has the CA folder."""
+    if ident.name == "host":
+        cand = ident.parent
+    elif ident.parent.name in ("hosts", "devices", "routers"):
+        cand = ident.parent.parent
+    else:
+        return None
+    return cand if (cand / "ca" / "ca.pem").is_file() else None
 
-    A keys root (with ``host/`` or ``devices/``) gives ``<root>/host`` and the CNs named by its
-    ``devices/*`` and ``routers/*`` folders (``pt-thimble-<folder>``, ``pt-router-<folder>``);
-    an identity folder (with ``cert.pem``) gives itself and no CN lists.
+
+def _subdirs(d: Path) -> list[str]:
+    return sorted(x.name for x in d.iterdir() if x.is_dir()) if d.is_dir() else []
+
+
+def keys_dir_identity(root: str | Path) -> tuple[Path, list[str], list[str]]:
+    """For a keys directory (host.bridge.pki layout) or an identity folder: the identity's
+    folder, the CNs allowed to command (host role: to put anything), and the thimble CNs
+    allowed to publish state.
+
+    A keys root (with ``host/`` or ``ca/``) gives ``<root>/host``; an identity folder (with
+    ``cert.pem``, e.g. ``<root>/routers/lab`` or the Pi's /etc/pi-thimble/tls) gives itself.
+    The CN lists come from the keys root's folders (``pt-host``, ``pt-host-<hosts/*>``,
+    ``pt-router-<routers/*>``; ``pt-thimble-<devices/*>``), empty when there is no keys root.
     """
     root = Path(root).expanduser()
-    if (root / "cert.pem").is_file() and not (root / "host").is_dir():
-        return root, [], []
-    ident = root / "host" if not name else root / "hosts" / name
-    devices = sorted(d.name for d in (root / "devices").glob("*") if d.is_dir()) \
-        if (root / "devices").is_dir() else []
-    routers = sorted(d.name for d in (root / "routers").glob("*") if d.is_dir()) \
-        if (root / "routers").is_dir() else []
-    hosts = [HOST_CN] + [ROUTER_CN_PREFIX + r for r in routers]
-    return ident, hosts, [DEVICE_CN_PREFIX + d for d in devices]
+    if (root / "cert.pem").is_file():
+        ident, keys_root = root, _keys_root_of(root)
+    else:
+        ident, keys_root = root / "host", root
+    if keys_root is None:
+        return ident, [], []
+    hosts = [HOST_CN] + [f"{HOST_CN}-{h}" for h in _subdirs(keys_root / "hosts")] \
+        + [ROUTER_CN_PREFIX + r for r in _subdirs(keys_root / "routers")]
+    return ident, hosts, [DEVICE_CN_PREFIX + d for d in _subdirs(keys_root / "devices")]
 
 
 __all__ = [
