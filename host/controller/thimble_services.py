@@ -70,15 +70,34 @@ def parse_thimbles(text: str) -> list[tuple[str, int]]:
     return out
 
 
-def service_toml(spec: ThimbleSpec, calibration_path: Path, prefix: str = DEFAULT_PREFIX) -> str:
-    """The device config (TOML text) of one emulated thimble; unlisted fields take defaults."""
+def tls_endpoint(endpoint: str) -> str:
+    """``tcp/127.0.0.1:P`` → ``tls/127.0.0.1:P``."""
+    proto, _, addr = endpoint.partition("/")
+    return f"tls/{addr}" if proto == "tcp" else endpoint
+
+
+def service_toml(spec: ThimbleSpec, calibration_path: Path, prefix: str = DEFAULT_PREFIX,
+                 tls_dir: Path | None = None) -> str:
+    """The device config (TOML text) of one emulated thimble; unlisted fields take defaults.
+
+    tls_dir: the thimble's credentials (ca.pem, cert.pem, key.pem, e.g.
+    ``<keys>/devices/<name>``): then it listens on ``tls/`` with mutual TLS and its ACL
+    (only pt-host may command it); without it, plain TCP on loopback.
+    """
     name = spec.name.encode()[:16].decode(errors="ignore")
+    ep = tls_endpoint(spec.endpoint) if tls_dir is not None else spec.endpoint
+    security = ("security = \"none\"\n" if tls_dir is None else
+                "security = \"mtls\"\n[links.tls]\n"
+                + "".join(f'{k} = "{(tls_dir / f).as_posix()}"\n'
+                          for k, f in (("ca", "ca.pem"), ("cert", "cert.pem"),
+                                       ("key", "key.pem"))))
     return (
         f'calibration_path = "{calibration_path.as_posix()}"\n\n'
         f'[device]\nid = {spec.device_id}\nname = "{name}"\n\n'
         "[rates]\nloop_hz = 100.0\n\n"
         "[[links]]\ntype = \"zenoh\"\nmode = \"peer\"\nconnect = []\n"
-        f'listen = ["{spec.endpoint}"]\nprefix = "{prefix}"\nmulticast_scouting = false\n\n'
+        f'listen = ["{ep}"]\nprefix = "{prefix}"\nmulticast_scouting = false\n'
+        f"{security}\n"
         "[hardware]\nbackend = \"emulated\"\n\n"
         f"[hardware.emulator]\nseed = {spec.seed}\nfaults_file = \"\"\n"
     )
@@ -89,12 +108,15 @@ class ThimbleServices:
 
     A context manager: leaving it stops every process (SIGTERM, then SIGKILL after
     ``stop_timeout`` s). ``workdir`` holds the configs and each process's log
-    (``<name>.log``); a temporary folder by default.
+    (``<name>.log``); a temporary folder by default. ``keys_dir``: a `thimble-host keys`
+    directory: each thimble then runs with mutual TLS and its ACL, with the credentials of
+    ``devices/<name>/`` (``keys issue <name>`` first), and :attr:`endpoints` are ``tls/``.
     """
 
     def __init__(self, specs: list[ThimbleSpec], *, workdir: Path | None = None,
                  prefix: str = DEFAULT_PREFIX, stop_timeout: float = 3.0,
-                 verbose: bool = False, calibrate: bool = True) -> None:
+                 verbose: bool = False, calibrate: bool = True,
+                 keys_dir: Path | None = None) -> None:
         names = [s.name for s in specs]
         if len(set(names)) != len(names) or len({s.device_id for s in specs}) != len(specs):
             raise ServiceError(f"thimble specs {specs}: names and device ids must be unique")
@@ -106,6 +128,14 @@ class ThimbleServices:
         self.stop_timeout = stop_timeout
         self.verbose = verbose
         self.calibrate = calibrate
+        self.keys_dir = Path(keys_dir).expanduser() if keys_dir is not None else None
+        if self.keys_dir is not None:
+            for spec in specs:
+                d = self.keys_dir / "devices" / spec.name
+                if not all((d / f).is_file() for f in ("ca.pem", "cert.pem", "key.pem")):
+                    raise ServiceError(f"no credentials for thimble {spec.name!r} in {d}: run "
+                                       f"`thimble-host keys issue {spec.name} --dir "
+                                       f"{self.keys_dir}`")
         self.specs = [s if s.port else ThimbleSpec(s.name, s.device_id, free_port(), s.seed)
                       for s in specs]
         self._procs: dict[str, subprocess.Popen[bytes]] = {}
@@ -126,8 +156,9 @@ class ThimbleServices:
 
     def _config_path(self, spec: ThimbleSpec) -> Path:
         cfg = self.workdir / f"{spec.name}.toml"
+        tls = self.keys_dir / "devices" / spec.name if self.keys_dir is not None else None
         cfg.write_text(service_toml(spec, self.workdir / f"calibration-{spec.device_id}.json",
-                                    self.prefix))
+                                    self.prefix, tls))
         return cfg
 
     def calibrate_all(self, timeout: float = 30.0) -> None:
@@ -229,13 +260,28 @@ class ThimbleServices:
 
     @property
     def endpoints(self) -> list[str]:
+        if self.keys_dir is not None:
+            return [tls_endpoint(s.endpoint) for s in self.specs]
         return [s.endpoint for s in self.specs]
 
 
-def host_zenoh_config(endpoints: list[str]) -> Any:
-    """A peer config that connects to every device endpoint; no listener, no multicast."""
-    from pi_thimble.zenoh_config import make_config
+def host_zenoh_config(endpoints: list[str], keys_dir: Path | None = None) -> Any:
+    """A peer config that connects to every device endpoint; no listener, no multicast.
 
+    keys_dir: a `thimble-host keys` directory: mutual TLS as ``pt-host`` with the host's
+    access control (states only from the directory's thimble certificates).
+    """
+    from pi_thimble.zenoh_config import config_from, make_config
+
+    if keys_dir is not None:
+        import argparse
+
+        from pi_thimble.zenoh_config import add_zenoh_arguments
+
+        ap = argparse.ArgumentParser()
+        add_zenoh_arguments(ap)
+        argv = ["--tls-dir", str(keys_dir)] + [a for e in endpoints for a in ("--connect", e)]
+        return config_from(ap.parse_args(argv), {"mode": "peer", "listen": []})
     return make_config(mode="peer", connect=endpoints, listen=(), multicast_scouting=False)
 
 
