@@ -8,6 +8,7 @@ Needs Debian's openssh-server (`make test` installs it as root); skipped with th
 
 from __future__ import annotations
 
+import argparse
 import os
 import signal
 import socket
@@ -114,7 +115,14 @@ LogLevel VERBOSE
             proc.wait(5.0)
 
 
-def _device_toml(target: Path, port: int, name: str = "deployed", loop_hz: float = 100.0) -> str:
+def _device_toml(target: Path, port: int, name: str = "deployed", loop_hz: float = 100.0,
+                 tls: bool = False) -> str:
+    """The device config; with ``tls`` mutual TLS with the files deploy --credentials puts in
+    <target>/etc/pi-thimble/tls/."""
+    etc = target / "etc/pi-thimble/tls"
+    sec = (f'security = "mtls"\n[links.tls]\nca = "{etc / "ca.pem"}"\n'
+           f'cert = "{etc / "cert.pem"}"\nkey = "{etc / "key.pem"}"\n'
+           '[links.acl]\ncommand_from = ["pt-host"]\n') if tls else ""
     return f"""
 calibration_path = "{target / 'var/lib/pi-thimble/calibration.json'}"
 [device]
@@ -125,9 +133,9 @@ loop_hz = {loop_hz}
 [[links]]
 type = "zenoh"
 mode = "peer"
-listen = ["tcp/127.0.0.1:{port}"]
+listen = ["{'tls' if tls else 'tcp'}/127.0.0.1:{port}"]
 prefix = "{PREFIX}"
-[hardware]
+{sec}[hardware]
 backend = "emulated"
 """
 
@@ -178,14 +186,18 @@ def _stop(pid: int, timeout: float = 15.0) -> None:
 class Observer:
     """An independent Zenoh host peer: the device's States and its Info."""
 
-    def __init__(self, endpoint: str) -> None:
+    def __init__(self, endpoint: str, tls_dir: Path | None = None) -> None:
+        from pi_thimble import zenoh_config
         from pi_thimble.links.zenoh_link import ZenohLink
-        from pi_thimble.zenoh_config import make_config
 
+        ap = argparse.ArgumentParser()
+        zenoh_config.add_zenoh_arguments(ap)
+        flags = ["--connect", endpoint] + (["--tls-dir", str(tls_dir)] if tls_dir else [])
+        conf = zenoh_config.config_from(ap.parse_args(flags), None)
         self.states: list[object] = []
         self._lock = threading.Lock()
-        self.link = ZenohLink(make_config(mode="peer", connect=[endpoint]), prefix=PREFIX,
-                              role="host", device_id=DEVICE_ID, on_message=self._on)
+        self.link = ZenohLink(conf, prefix=PREFIX, role="host", device_id=DEVICE_ID,
+                              on_message=self._on)
 
     def _on(self, msg: object) -> None:
         from pi_thimble.protocol import State
@@ -207,8 +219,8 @@ class Observer:
         self.link.close()
 
 
-def _observe(endpoint: str) -> tuple[object, object]:
-    obs = Observer(endpoint)
+def _observe(endpoint: str, tls_dir: Path | None = None) -> tuple[object, object]:
+    obs = Observer(endpoint, tls_dir)
     try:
         state = obs.wait_state()
         info = None
@@ -272,23 +284,38 @@ def test_deploy_over_ssh_alive_and_rerun_safe(sshd: Sshd, tmp_path: Path,
         for banned in ("mujoco", "matplotlib", "mcap", "qtm", "psutil", "cryptography"):
             assert banned not in pkgs, pkgs
 
-        # re-run with a changed config: the wheels and dependencies are kept, the config is
-        # updated, the old process stopped, one new process runs the new config, alive again
-        cfg.write_text(_device_toml(target, port, name="redeployed"))
+        # re-run, now with mutual TLS: the device's credentials from `thimble-host keys`
+        # copied with --credentials, the alive check over TLS with the host's identity. The
+        # wheels and dependencies are kept, the config is updated, the old process stopped,
+        # one new process runs the new config, alive again.
+        keys = tmp_path / "keys"
+        for cmd in (["init"], ["issue", "deployed"]):
+            k = subprocess.run([sys.executable, "-m", "host.controller.cli", "keys", *cmd,
+                                "--dir", str(keys)], capture_output=True, text=True, timeout=60)
+            assert k.returncode == 0, k.stdout + k.stderr
+        cfg.write_text(_device_toml(target, port, name="redeployed", tls=True))
+        endpoint = f"tls/127.0.0.1:{port}"
         t0 = time.monotonic()
-        r2 = _deploy(sshd, *common)
+        r2 = _deploy(sshd, *common, "--credentials", str(keys / "devices/deployed"),
+                     "--tls-dir", str(keys))
         t_second = time.monotonic() - t0
         assert r2.returncode == 0, r2.stdout + r2.stderr
         out2 = r2.stdout
         assert ": kept (Python" in out2
-        assert out2.count(": unchanged") == 2, out2  # both wheels
+        assert f"wheel {host_wheel.name}: unchanged" in out2
+        assert "wheel pi_thimble-" in out2 and "-none-any.whl: unchanged" in out2
+        assert ": installed" not in out2  # nothing reinstalled
         assert "dependencies: unchanged" in out2 and "thimble.toml: updated" in out2
         assert f"previous process {pid1}: stopped (SIGTERM)" in out2
-        assert f"alive: device {DEVICE_ID} (redeployed)" in out2
+        assert f"alive: device {DEVICE_ID} (redeployed) on Zenoh via {endpoint}" in out2
+        tls = target / "etc/pi-thimble/tls"
+        assert "tls: " in out2 and (tls / "key.pem").stat().st_mode & 0o777 == 0o600
+        for f in ("ca.pem", "cert.pem", "key.pem"):
+            assert (tls / f).read_bytes() == (keys / "devices/deployed" / f).read_bytes()
         pid2 = int(pidfile.read_text())
         assert pid2 != pid1 and _gone(pid1)
         assert _processes(config_marker) == [pid2]
-        state, info = _observe(endpoint)
+        state, info = _observe(endpoint, keys)
         assert info is not None and info.name == "redeployed"
         log = (target / "var/lib/pi-thimble/pi-thimble.log").read_text()
         assert "signal SIGTERM: stopping" in log  # the first process shut down cleanly
@@ -327,3 +354,41 @@ def test_deploy_dry_run_touches_nothing(sshd: Sshd, tmp_path: Path) -> None:
     assert "would run ssh" in r.stdout and "install.sh" in r.stdout
     assert f"VENV={target}/opt/pi-thimble/venv" in r.stdout
     assert not target.exists() and sshd.accepted() == before
+
+
+def test_init_systemd_refused_where_systemd_does_not_run(sshd: Sshd, tmp_path: Path) -> None:
+    """This machine has no running systemd: --init systemd stops after the probe, before any
+    file is copied, and says what to use instead."""
+    if Path("/run/systemd/system").is_dir():
+        pytest.skip("systemd runs here: the refusal cannot be shown")
+    target = tmp_path / "target"
+    cfg = tmp_path / "device.toml"
+    cfg.write_text(_device_toml(target, _free_port()))
+    stages = set(Path("/tmp").glob("pi-thimble-deploy.*"))
+    r = _deploy(sshd, "--config", str(cfg), "--target-dir", str(target), "--init", "systemd",
+                timeout=120.0)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "systemd is not running there; use --init none" in r.stderr
+    assert "[3/6]" in r.stdout and "[4/6]" not in r.stdout and not target.exists()
+    assert set(Path("/tmp").glob("pi-thimble-deploy.*")) <= stages  # staging dir removed
+
+
+@pytest.mark.parametrize("init", ["systemd", "none"])
+def test_install_script_is_valid_sh(tmp_path: Path, init: str) -> None:
+    """Both branches of the generated script parse (sh -n), also the systemd one that this
+    machine cannot run."""
+    from host.controller.deploy import DeployOptions, Layout, SshTarget, install_script
+
+    opts = DeployOptions(target=SshTarget("127.0.0.1"), config=tmp_path / "x.toml",
+                         layout=Layout(), init=init, extras=("spi", "i2c"))
+    text = install_script(opts, "/tmp/stage dir", "pi_thimble-0.1.0-py3-none-any.whl", "ab" * 32,
+                          [("thimble_host-0.1.0-py3-none-any.whl", "cd" * 32)], True,
+                          ["deploy.md"])
+    script = tmp_path / "install.sh"
+    script.write_text(text)
+    r = subprocess.run(["sh", "-n", str(script)], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stderr
+    assert "SPEC=/opt/pi-thimble/wheels/pi_thimble-0.1.0-py3-none-any.whl[spi,i2c]" in text \
+        or "SPEC='/opt/pi-thimble/wheels/pi_thimble-0.1.0-py3-none-any.whl[spi,i2c]'" in text
+    if init == "systemd":
+        assert "systemctl restart" in text and "useradd --system" in text

@@ -689,6 +689,18 @@ def deploy(opts: DeployOptions, say: Printer = print) -> DeployResult:
             raise DeployError(f"--credentials {opts.credentials}: missing {', '.join(missing)} "
                               f"(expected {', '.join(TLS_FILES)}, as written by "
                               "`thimble-host keys issue <device>`)")
+    for lc in cfg.links:
+        tls = getattr(lc, "tls", None)
+        if tls is None:
+            continue
+        want = {str(opts.layout.tls / f) for f in TLS_FILES}
+        have = {tls.ca, tls.cert, tls.key}
+        if opts.credentials is None:
+            say(f"       note: the config's TLS files ({', '.join(sorted(have))}) must already "
+                "be on the target (--credentials DIR copies them)")
+        elif have != want:
+            say(f"       WARNING: --credentials installs {', '.join(sorted(want))} but the "
+                f"config's [links.tls] names {', '.join(sorted(have))}")
     for w in opts.extra_wheels:
         if not (w.is_file() and w.suffix == ".whl"):
             raise DeployError(f"--extra-wheel {w}: not a wheel file")
@@ -762,12 +774,12 @@ def deploy(opts: DeployOptions, say: Printer = print) -> DeployResult:
         say(f"[3/{n}] target {opts.target.describe()}: {facts.get('system')}, user "
             f"{facts.get('user')} (uid {facts.get('uid')}), Python {facts.get('python')}, "
             f"systemd {facts.get('systemd')}; init {opts.init}; layout root {layout.root}")
-        if facts.get("python") == "none":
-            raise DeployError(f"target: {opts.python} not found (install python3 and "
-                              "python3-venv on the target)")
-        if opts.init == "systemd" and facts.get("systemd") != "yes":
-            raise DeployError("target: systemd is not running there; use --init none")
         try:
+            if facts.get("python") == "none":
+                raise DeployError(f"target: {opts.python} not found (install python3 and "
+                                  "python3-venv on the target)")
+            if opts.init == "systemd" and facts.get("systemd") != "yes":
+                raise DeployError("target: systemd is not running there; use --init none")
             # 4. copy
             script = tmp / "install.sh"
             script.write_text(install_script(opts, stage, wheel.name, digest, extra,
