@@ -187,3 +187,29 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
     assert 15.0 <= fl["cmd"]["delay_ms"]["min"] and fl["cmd"]["delay_ms"]["mean"] <= 30.0
     assert not m["object_dropped"]
     assert m["place_error"] <= 0.02, m["place_error"]
+
+
+def test_fault_link_fates_match_the_parameters() -> None:
+    """The fault link's per-message draws (pure, seeded): rates and delays as configured."""
+    import random
+
+    from sim.faultlink import FaultParams, fate, in_blackout
+
+    p = FaultParams(seed=3)
+    rng = random.Random(p.seed)
+    fs = [fate(rng, p) for _ in range(20_000)]
+    kept = [f for f in fs if not f.lost]
+    assert abs(sum(f.lost for f in fs) / len(fs) - 0.05) < 0.01
+    assert abs(sum(f.reordered for f in kept) / len(kept) - 0.05) < 0.01
+    assert abs(sum(f.duplicated for f in kept) / len(kept) - 0.02) < 0.006
+    plain = [f.delays[0] for f in kept if not f.reordered]
+    assert 0.015 <= min(plain) and max(plain) <= 0.025
+    assert abs(statistics.mean(plain) - 0.020) < 5e-4
+    # a held-back message is overtaken by the next one of a 100 Hz stream
+    assert min(f.delays[0] for f in kept if f.reordered) > 0.010 + 0.025
+    assert all(len(f.delays) == 2 and f.delays[1] > f.delays[0] for f in kept if f.duplicated)
+    # the same seed, the same fates
+    rng2 = random.Random(p.seed)
+    assert [fate(rng2, p) for _ in range(1000)] == fs[:1000]
+    assert in_blackout(17.5, 10.0, [(7.0, 2.0)]) and not in_blackout(19.0, 10.0, [(7.0, 2.0)])
+    assert not in_blackout(17.5, None, [(7.0, 2.0)])
