@@ -1,9 +1,9 @@
 """The device side of the latency benchmark (``thimble-host bench latency``).
 
 ``python -m pi_thimble.latency --listen tcp/127.0.0.1:7447 [--hardware emulated|pi]
-[--config PATH] [--rate HZ] [--prefix bench]`` runs the real device service (DeviceService,
-the configured drivers over the real chips or the chip emulators, a ZenohLink in the device
-role) and, on the same Zenoh session, two benchmark entities:
+[--config PATH] [--rate HZ] [--prefix bench] [--realtime PRIO]`` runs the real device
+service (DeviceService, the configured drivers over the real chips or the chip emulators, a
+ZenohLink in the device role) and, on the same Zenoh session, two benchmark entities:
 
 ``<prefix>/bench/<id>/ping`` → ``<prefix>/bench/<id>/pong``
     an echo: each ping (``PING``: seq u64, host send time f64) is published back at once as a
@@ -45,6 +45,7 @@ import dataclasses
 import json
 import logging
 import math
+import os
 import signal
 import struct
 import sys
@@ -356,8 +357,28 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--prefix", default="bench", help="Zenoh key prefix (default bench)")
     p.add_argument("--seconds", type=float, default=None,
                    help="stop after this long [s] (default: until SIGTERM/SIGINT)")
+    p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                   help="SCHED_FIFO priority 1..90 for the whole process (every thread, Zenoh's "
+                        "receive threads included, inherits it); 0 = off (default)")
     p.add_argument("--log-level", default="WARNING")
     return p.parse_args(argv)
+
+
+def set_process_realtime(prio: int) -> str:
+    """SCHED_FIFO ``prio`` for the calling thread, before any other thread exists, so that
+    every thread created later (Zenoh's runtime and callback threads, the device loop)
+    inherits it. Returns the policy in effect ("SCHED_FIFO <prio>" or "SCHED_OTHER")."""
+    if prio <= 0:
+        return "SCHED_OTHER"
+    if not 1 <= prio <= 90:
+        raise ValueError(f"realtime priority {prio!r}: allowed 1..90 (0 = off)")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    except (OSError, AttributeError) as exc:
+        log.warning("SCHED_FIFO %d not applied (%s): needs CAP_SYS_NICE or an RLIMIT_RTPRIO",
+                    prio, exc)
+        return "SCHED_OTHER"
+    return f"SCHED_FIFO {prio}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -365,6 +386,7 @@ def main(argv: list[str] | None = None) -> int:
     a = _parse(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(level=a.log_level.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    sched = set_process_realtime(a.realtime)  # first: every later thread inherits it
     from pi_thimble import config as config_mod
     from pi_thimble.device import DeviceService
     from pi_thimble.hardware import open_hardware
@@ -402,6 +424,7 @@ def main(argv: list[str] | None = None) -> int:
                     "rejected": sum(service.rejected_totals()),
                     "watchdog_trips": st.watchdog_trips, "faults": st.faults,
                     "mode": service.safety.mode.name, "pings": bench.pings if bench else 0,
+                    "scheduling": sched,
                     "t_device_now": clock()}
 
         bench = BenchEntities(link.session, a.prefix, cfg.device.id, rec, meta, clock)

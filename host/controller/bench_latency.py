@@ -218,6 +218,29 @@ def evaluate_goals(r: dict[str, Any]) -> dict[str, Any]:
     return g
 
 
+HEADLINE = ("state_latency_us_p50", "state_latency_us_p99", "state_latency_us_max",
+            "cmd_latency_us_p50", "cmd_latency_us_p99", "cmd_latency_us_max",
+            "zenoh_rtt_us_p50", "zenoh_rtt_us_p99", "overhead_ratio")
+
+
+def best_of(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The best of several results (the smallest of max(state p99, command p99); NaN last),
+    with ``repeat``, ``runs`` (every run's headline figures) and ``spread`` ([min, max] of
+    each headline figure over the runs)."""
+    if not runs:
+        raise ValueError("best_of: no runs")
+
+    def worse_p99(r: dict[str, Any]) -> float:
+        v = max(r["state_latency_us_p99"], r["cmd_latency_us_p99"])
+        return v if math.isfinite(v) else math.inf
+
+    best = dict(min(runs, key=worse_p99))
+    best["repeat"] = len(runs)
+    best["runs"] = [{k: r[k] for k in HEADLINE} for r in runs]
+    best["spread"] = {k: [min(r[k] for r in runs), max(r[k] for r in runs)] for k in HEADLINE}
+    return best
+
+
 def pair_by_seq(host_seq: np.ndarray, dev_seq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Indices (i_host, i_dev) of the sequence numbers present in both (each seq once)."""
     hs, hi = np.unique(np.asarray(host_seq, dtype=np.int64), return_index=True)
@@ -269,6 +292,8 @@ def analyse(host: dict[str, np.ndarray], dev: dict[str, np.ndarray], meta: dict[
     w = written
     cmd_stages = {
         "host_put_call": _st(host["cmd_t_ret"][ih][w] - t_host[w]),
+        "host_raw_ping_put_call": _st(host["ping_t_ret"] - ping_sent
+                                      if "ping_t_ret" in host else np.zeros(0)),
         "host_stamp_to_device_callback": _st(h(cmd["t_cb"])[w] - t_host[w]),
         "device_callback_to_lock": _st(cmd["t_lock"][w] - cmd["t_cb"][w]),
         "lock_to_ik_start": _st(cmd["t_ik0"][w] - cmd["t_lock"][w]),
@@ -351,10 +376,11 @@ def free_port() -> int:
 
 
 def start_device(endpoint: str, rate_hz: float, prefix: str, hardware: str,
-                 config: str | None) -> subprocess.Popen[str]:
+                 config: str | None, realtime: int = 0) -> subprocess.Popen[str]:
     """The device process (:mod:`pi_thimble.latency`) listening on ``endpoint``."""
     cmd = [sys.executable, "-m", "pi_thimble.latency", "--listen", endpoint,
-           "--rate", repr(float(rate_hz)), "--prefix", prefix, "--hardware", hardware]
+           "--rate", repr(float(rate_hz)), "--prefix", prefix, "--hardware", hardware,
+           "--realtime", str(int(realtime))]
     if config:
         cmd += ["--config", config]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -459,7 +485,8 @@ def _send_loop(hs: _HostSide, seconds: float, rate_hz: float, k0: int, seq0: int
 
     clock = hs.clock
     slot = (1.0 + SWEEP) / rate_hz
-    cmd_seq, cmd_t, cmd_ret, ping_t = array("q"), array("d"), array("d"), array("d")
+    cmd_seq, cmd_t, cmd_ret = array("q"), array("d"), array("d")
+    ping_t, ping_ret = array("d"), array("d")
     link, ping_pub, dev = hs.link, hs.ping_pub, hs.device_id
     pack = PING.pack
     t0 = clock()
@@ -491,23 +518,62 @@ def _send_loop(hs: _HostSide, seconds: float, rate_hz: float, k0: int, seq0: int
         ping_pub.put(pack(n_ping if record else (1 << 62) + n_ping, tp))
         if record:
             ping_t.append(tp)
+            ping_ret.append(clock())
         n_ping += 1
         t_next += slot
         if t_next < clock() - slot:  # fell behind (machine busy): do not burst to catch up
             t_next = clock()
     return k, seq, {"cmd_seq": cmd_seq, "cmd_t": cmd_t, "cmd_t_ret": cmd_ret,
-                    "ping_t_send": ping_t}
+                    "ping_t_send": ping_t, "ping_t_ret": ping_ret}
 
 
 def run_latency(seconds: float = 10.0, rate_hz: float = 100.0, *, connect: str | None = None,
                 hardware: str = "emulated", config: str | None = None,
                 prefix: str = DEFAULT_PREFIX, device_id: int = 1, warmup_s: float = 1.5,
-                start_timeout_s: float = 30.0) -> dict[str, Any]:
+                start_timeout_s: float = 30.0, realtime: int = 0) -> dict[str, Any]:
     """Run the benchmark once; return the figures (see the module docstring).
 
     connect: a device already running ``python -m pi_thimble.latency`` elsewhere (its clock
     is then estimated); None starts one over the emulator on a free loopback port.
+    realtime: SCHED_FIFO priority (1..90) for both processes, every thread (0: normal
+    scheduling). The host side is set in a helper thread that owns the host's Zenoh
+    session, so the caller's own scheduling is left as it was.
     """
+    if realtime:
+        return _in_realtime_thread(realtime, seconds, rate_hz, connect=connect,
+                                   hardware=hardware, config=config, prefix=prefix,
+                                   device_id=device_id, warmup_s=warmup_s,
+                                   start_timeout_s=start_timeout_s)
+    return _run_latency(seconds, rate_hz, connect=connect, hardware=hardware, config=config,
+                        prefix=prefix, device_id=device_id, warmup_s=warmup_s,
+                        start_timeout_s=start_timeout_s, realtime=0, sched="SCHED_OTHER")
+
+
+def _in_realtime_thread(prio: int, *args: Any, **kw: Any) -> dict[str, Any]:
+    """Run :func:`_run_latency` on a new thread that first switches itself to SCHED_FIFO, so
+    every thread the host's Zenoh session creates from it inherits the policy."""
+    from pi_thimble.latency import set_process_realtime
+
+    out: list[Any] = []
+
+    def body() -> None:
+        try:
+            sched = set_process_realtime(prio)
+            out.append(_run_latency(*args, **kw, realtime=prio, sched=sched))
+        except BaseException as exc:  # re-raised on the caller's thread
+            out.append(exc)
+
+    t = threading.Thread(target=body, name="bench-latency-rt")
+    t.start()
+    t.join()
+    if isinstance(out[0], BaseException):
+        raise out[0]
+    return out[0]
+
+
+def _run_latency(seconds: float, rate_hz: float, *, connect: str | None, hardware: str,
+                 config: str | None, prefix: str, device_id: int, warmup_s: float,
+                 start_timeout_s: float, realtime: int, sched: str) -> dict[str, Any]:
     from pi_thimble.latency import decode_samples
 
     if not (seconds > 0 and math.isfinite(seconds)):
@@ -521,7 +587,7 @@ def run_latency(seconds: float = 10.0, rate_hz: float = 100.0, *, connect: str |
     try:
         if connect is None:
             endpoint = f"tcp/127.0.0.1:{free_port()}"
-            proc = start_device(endpoint, rate_hz, prefix, hardware, config)
+            proc = start_device(endpoint, rate_hz, prefix, hardware, config, realtime)
         else:
             endpoint = connect
         hs = _HostSide(endpoint, prefix, device_id)
@@ -570,6 +636,7 @@ def run_latency(seconds: float = 10.0, rate_hz: float = 100.0, *, connect: str |
         err = stop_device(proc)
         _join_zenoh_threads()
     result["host_command_rate_hz"] = round(rate_hz / (1.0 + SWEEP), 3)
+    result["scheduling"] = {"host": sched, "device": result["device"].get("scheduling")}
     result["endpoint"] = endpoint
     result["clock_note"] = (
         "device and host on one machine: time.monotonic() is CLOCK_MONOTONIC, one clock for "
@@ -627,7 +694,13 @@ def format_table(r: dict[str, Any]) -> str:
         lines.append(f"{title} (p50 / p99 µs):")
         for name, s in r[key].items():
             lines.append(f"  {name:34} {s['p50']:>8.1f} {s['p99']:>8.1f}")
+    if r.get("repeat", 1) > 1:
+        lines.append(f"best of {r['repeat']} runs (smallest worse p99); spread over the runs:")
+        for k, (lo, hi) in r["spread"].items():
+            lines.append(f"  {k:34} {lo:>9.1f} .. {hi:.1f}")
     g = r["goals"]
     lines.append("goals: " + ", ".join(f"{k}={'yes' if v else 'NO'}" for k, v in g.items()))
     lines.append(f"clock: {r['clock_note']}")
+    lines.append(f"scheduling: host {r['scheduling']['host']}, device "
+                 f"{r['scheduling']['device']}")
     return "\n".join(lines)

@@ -244,3 +244,18 @@ def test_remote_clock_path_on_loopback():
     assert abs(r["clock_offset_us"]) <= r["clock_offset_check_bound_us"] + 1.0
     assert r["cmd_samples"] > 100 and r["state_samples"] > 100
     assert r["cmd_latency_us_p50"] > 0 and r["state_latency_us_p50"] > 0
+
+
+def test_best_of_picks_the_smallest_worse_p99_and_reports_the_spread():
+    def run(s99: float, c99: float) -> dict:
+        r = {k: 1.0 for k in bl.HEADLINE}
+        r.update(state_latency_us_p99=s99, cmd_latency_us_p99=c99)
+        return r
+
+    runs = [run(900.0, 1200.0), run(1000.0, 950.0), run(math.nan, 10.0)]
+    b = bl.best_of(runs)
+    assert b["state_latency_us_p99"] == 1000.0 and b["repeat"] == 3
+    assert b["spread"]["cmd_latency_us_p99"] == [10.0, 1200.0]
+    assert len(b["runs"]) == 3
+    with pytest.raises(ValueError):
+        bl.best_of([])

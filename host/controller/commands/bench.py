@@ -73,6 +73,12 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                      "started here (default: the shipped one)")
     lat.add_argument("--prefix", default="bench", help="Zenoh key prefix (default bench)")
     lat.add_argument("--device-id", type=int, default=1, help="device id (default 1)")
+    lat.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                     help="run both processes (every thread) under SCHED_FIFO PRIO, 1..90 "
+                          "(default 0: normal scheduling)")
+    lat.add_argument("--repeat", type=int, default=1, metavar="N",
+                     help="run N times; report the best run (smallest worse p99) and the "
+                          "spread of every figure over the runs (default 1)")
     lat.add_argument("--json", action="store_true", help="print one JSON object")
     lat.set_defaults(func=run_latency_cmd)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -249,18 +255,32 @@ def run_control(args: argparse.Namespace) -> int:
 
 def run_latency_cmd(args: argparse.Namespace) -> int:
     """`bench latency`: 0 when it ran (goals met or not), 2 for bad arguments, 1 for errors."""
-    from host.controller.bench_latency import LatencyBenchError, format_table, run_latency
+    from host.controller.bench_latency import (
+        LatencyBenchError,
+        best_of,
+        format_table,
+        run_latency,
+    )
 
     if not (args.seconds > 0) or not (1.0 <= args.rate <= 500.0):
         print(f"--seconds {args.seconds!r}: allowed > 0; --rate {args.rate!r}: allowed "
               f"1..500 Hz", file=sys.stderr)
         return 2
+    if not (args.repeat >= 1) or not (0 <= args.realtime <= 90):
+        print(f"--repeat {args.repeat!r}: allowed >= 1; --realtime {args.realtime!r}: "
+              f"allowed 0..90", file=sys.stderr)
+        return 2
+    runs = []
     try:
-        r = run_latency(args.seconds, args.rate, connect=args.connect, hardware=args.hardware,
-                        config=args.config, prefix=args.prefix, device_id=args.device_id)
+        for _ in range(args.repeat):
+            runs.append(run_latency(args.seconds, args.rate, connect=args.connect,
+                                    hardware=args.hardware, config=args.config,
+                                    prefix=args.prefix, device_id=args.device_id,
+                                    realtime=args.realtime))
     except LatencyBenchError as exc:
         print(f"thimble-host bench latency: {exc}", file=sys.stderr)
         return 1
+    r = best_of(runs)
     if args.json:
         print(json.dumps(r, allow_nan=True))
     else:
