@@ -189,14 +189,27 @@ def test_bench_latency_short_real_run():
         assert k in r, k
     assert r["clock"] == "shared"
     assert r["seconds"] == pytest.approx(seconds, abs=0.5)
-    # counts: the device publishes `rate` states per second, the host sends `rate/(1+SWEEP)`
-    # commands and as many pings; a busy machine may lose a few, not many
+    # counts: the device publishes one state per period (`rate` per second; a period missed
+    # on a busy machine is an overrun and publishes nothing), the host sends `rate/(1+SWEEP)`
+    # commands and as many pings; a busy machine may lose or delay a few, not many
+    msg = json.dumps({k: r[k] for k in r if not k.startswith("stages")})
+    dev = r["device"]
     expected_states = rate * r["seconds"]
     expected_cmds = rate / (1 + bl.SWEEP) * r["seconds"]
-    assert 0.8 * expected_states <= r["state_samples"] <= 1.05 * expected_states + 2
-    assert 0.8 * expected_cmds <= r["cmd_samples"] <= r["commands_sent"] <= expected_cmds + 2
-    assert 0.8 * expected_cmds <= r["zenoh_rtt_samples"] <= expected_cmds + 2
-    assert r["commands_not_written"] == 0 and r["commands_held_back"] == 0
+    assert 0.85 * expected_states <= dev["periods"] + dev["overruns"] \
+        <= 1.1 * expected_states + 3, msg
+    assert 0.9 * dev["periods"] - 3 <= r["state_samples"] + r["states_lost"] \
+        <= dev["periods"] + 3, msg
+    assert r["state_samples"] >= 0.5 * expected_states, msg
+    assert r["states_lost"] <= 0.1 * expected_states + 2, msg
+    assert 0.8 * expected_cmds <= r["commands_sent"] <= expected_cmds + 2, msg
+    assert 0.8 * r["commands_sent"] - 2 <= r["cmd_samples"] <= r["commands_sent"], msg
+    assert 0.8 * r["commands_sent"] - 2 <= r["zenoh_rtt_samples"] <= r["commands_sent"], msg
+    assert r["commands_not_written"] == 0, msg
+    # held back by the rate limiter only when two commands reach the device back to back
+    # (the first one delayed by a busy machine): rare. Under heavy load (load average 9 seen)
+    # Zenoh drops some puts (CongestionControl.DROP), hence the 80 % floors above
+    assert r["commands_held_back"] <= 0.05 * r["commands_sent"] + 1, msg
     for name in ("state_latency", "cmd_latency", "zenoh_rtt"):
         p50, p99 = r[f"{name}_us_p50"], r[f"{name}_us_p99"]
         mx = r.get(f"{name}_us_max")
