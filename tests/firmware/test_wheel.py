@@ -7,6 +7,7 @@ environment is what every HIL test does (hil_tests/conftest.py start_service).""
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -84,9 +85,20 @@ def test_wheel_holds_the_package_and_its_unit_only(wheel: Path) -> None:
     assert "pi_thimble/default.toml" in names and "pi_thimble/sdnotify.py" in names
 
 
-def test_the_digest_ignores_build_timestamps(wheel: Path, tmp_path: Path) -> None:
-    again = build_wheel(FIRMWARE, tmp_path)
-    assert wheel_digest(again) == wheel_digest(wheel)
+def test_the_digest_ignores_build_timestamps(tmp_path: Path) -> None:
+    """Two builds of one source snapshot (copied once: the tree may change meanwhile) differ
+    in their zip timestamps, not in their digest; a changed file changes the digest."""
+    src = tmp_path / "src"
+    shutil.copytree(FIRMWARE, src, ignore=shutil.ignore_patterns("build", "*.egg-info",
+                                                                 "__pycache__"))
+    a = build_wheel(src, tmp_path / "a")
+    os.utime(src / "pi_thimble" / "cli.py")  # touched (its old mtime was kept by the copy)
+    b = build_wheel(src, tmp_path / "b")
+    assert wheel_digest(a) == wheel_digest(b)
+    with (src / "pi_thimble" / "cli.py").open("a") as f:
+        f.write("\n# changed\n")
+    c = build_wheel(src, tmp_path / "c")
+    assert wheel_digest(c) != wheel_digest(a)
 
 
 def test_clean_venv_has_no_host_dependency(clean_venv: CleanVenv) -> None:
