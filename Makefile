@@ -7,7 +7,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test env lint experiments lock clean sshd
+.PHONY: demo test env lint experiments lock clean sshd deploy
 
 # openssh-server for hil_tests/test_deploy_ssh.py (the test starts its own sshd on 127.0.0.1).
 # Installed only by `make test`, only when missing and only as root; `make demo` never needs it.
@@ -53,6 +53,12 @@ sshd:
 	apt-get install -y -q --no-install-recommends "$$want"; rc=$$?; \
 	if [ $$made_policy = 1 ]; then rm -f /usr/sbin/policy-rc.d; fi; \
 	exit $$rc
+
+# install or update pi-thimble on a Pi over SSH (docs/deploy.md):
+#   make deploy TARGET=pi@thimble1 CONFIG=my-thimble.toml [DEPLOY_ARGS="--identity ~/.ssh/pi"]
+deploy: $(STAMP)
+	@test -n "$(TARGET)" || { echo "usage: make deploy TARGET=user@host [CONFIG=file.toml] [DEPLOY_ARGS=...]"; exit 2; }
+	$(VENV)/bin/thimble-host deploy $(TARGET) $(if $(CONFIG),--config $(CONFIG)) $(DEPLOY_ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
