@@ -48,6 +48,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import zipfile
 from collections.abc import Callable, Sequence
@@ -337,21 +338,24 @@ def _run(argv: list[str], *, timeout: float, step: str, input_text: str | None =
     proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, bufsize=1)
     lines: list[str] = []
-    deadline = time.monotonic() + timeout
-    try:
+
+    def pump() -> None:  # echo the lines as they come; the wait below keeps the deadline
         assert proc.stdout is not None
         for line in proc.stdout:
             lines.append(line)
             echo(line.rstrip("\n"))
-            if time.monotonic() > deadline:
-                raise DeployError(f"{step}: timed out after {timeout:g} s")
-        rc = proc.wait(max(1.0, deadline - time.monotonic()))
+
+    reader = threading.Thread(target=pump, name="deploy-output", daemon=True)
+    reader.start()
+    try:
+        rc = proc.wait(timeout)
     except subprocess.TimeoutExpired as exc:
         raise DeployError(f"{step}: timed out after {timeout:g} s") from exc
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(5.0)
+        reader.join(5.0)
     if rc != 0:
         tail = "".join(lines[-5:]).strip()
         raise DeployError(f"{step}: failed on the target (exit {rc})" +
