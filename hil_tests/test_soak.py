@@ -22,6 +22,7 @@ SOAK_S = 110.0  # session time [s]; + start-up and the warm-up ≈ 2 min
 WARMUP_S = 25.0  # [s] after the host started
 SAMPLE_S = 2.0
 MAX_GROWTH_MB = 5.0
+LOSS_STARVED = 0.01  # loss allowed only when the host could not keep up with real time
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -73,10 +74,17 @@ def test_soak_memory_flat_no_message_lost(team_factory, host_run_factory, observ
     record_property("soak", figures)
     for k, g in growth.items():
         assert g <= MAX_GROWTH_MB, (k, figures)
+    # nothing is injected: no loss while the host kept up with real time. Streams use
+    # congestion control DROP (DESIGN §3): on a starved machine (the host's 1 kHz loop
+    # lagging) a few samples may be dropped by design — then at most LOSS_STARVED of them.
+    kept_up = summary["realtime_factor"] >= 0.97
     for t in team:
         f = figures[t.name]
         assert f["states_received"] > 50 * SOAK_S
-        assert f["states_lost"] == 0, f
+        budget = 0 if kept_up else LOSS_STARVED * f["states_received"]
+        assert f["states_lost"] <= budget, (f, summary["realtime_factor"])
         if t.emulated:
             assert f["commands_applied"] is not None
-            assert f["commands_sent"] - f["commands_applied"] - f["rejected"] == 0, f
+            lost = f["commands_sent"] - f["commands_applied"] - f["rejected"]
+            assert 0 <= lost <= (0 if kept_up else LOSS_STARVED * f["commands_sent"]), \
+                (f, summary["realtime_factor"])

@@ -113,13 +113,18 @@ def test_host_sigkill_every_device_safe_within_100ms(team_factory, host_run_fact
     record_property("host_sigkill", figures)
 
 
-def _mono_offset(states: list[tuple[float, dict]]) -> float:
-    """Host monotonic minus session time, from the recorded thimble states (each has its
-    device time and its age at the poll: t_rx + age = the poll instant)."""
+def latency(obs, device_id: int) -> float:
+    """Median device → observer latency [s] (t_rx − t_device, one machine): the host's
+    receive instant of a State is estimated as its t_device plus this."""
     import statistics
 
-    xs = [s["t_device"] + s["age"] - t for t, s in states if s["age"] == s["age"]]
-    return statistics.median(xs[: max(1, len(xs) // 2)])
+    return statistics.median(t - s.t_device for t, s in obs.of(device_id))
+
+
+def up_since(t_device: float, seq: int, overruns: int, period: float = 0.01) -> float:
+    """When a device's loop started, from one of its States: t_device − (seq + overruns)·T.
+    States published on mode changes make it earlier (conservative for "within X of up")."""
+    return t_device - (seq + overruns) * period
 
 
 def test_device_killed_host_keeps_grasp_and_feedback_back_within_2s(
@@ -138,27 +143,34 @@ def test_device_killed_host_keeps_grasp_and_feedback_back_within_2s(
     summary = run.wait(timeout=150.0)
     m, rec = run.metrics()
     states = rec["/thimble/index/state"]
-    off = _mono_offset(states)
     new = [(t, s) for t, s in states if s["t_device"] > t_restart]
     assert new, f"no State of the restarted device reached the host:\n{run.log()[-2000:]}"
-    t_first, s_first = new[0]
-    # the restarted device's first period, from its own stream: t_device − seq·period
-    # (mode changes publish extra States, which makes this earlier: conservative)
-    t_up = s_first["t_device"] - s_first["seq"] * 0.01
+    s_first = new[0][1]
+    seen = obs.of(victim.device_id, since=t_restart)
+    seen = [st for _, st in seen if st.t_device > t_restart]
+    # the restarted device's first period, from the first States that the host and the
+    # observer got from it
+    t_up = min([up_since(s_first["t_device"], s_first["seq"], s_first["overruns"])]
+               + [up_since(st.t_device, st.seq, st.overruns) for st in seen[:1]])
+    # the host had it back once it received that first State: published at its t_device,
+    # received one loopback latency later (the host recorded it at its next poll, so the
+    # first State it received may be earlier still: conservative)
+    t_back = s_first["t_device"] + latency(obs, victim.device_id)
     events = [e for e in summary["events"] if e.get("thimble") == "index"]
     lost_ev = [e for e in events if e["kind"] == "feedback_lost"]
     back_ev = [e for e in events if e["kind"] == "feedback_back"]
     assert lost_ev and back_ev, events
-    t_back = back_ev[-1]["t"] + off  # host monotonic
+    # feedback marked lost while the device was down (the session's view, its own clock)
+    t_lost_s = max(e["t"] for e in lost_ev if e["t"] < new[0][0])
     lost_between = [s["feedback_lost"] for t, s in states
-                    if t_kill + 0.3 < t + off < t_restart]
+                    if t_lost_s < t and s["t_device"] < t_kill]
     st = rec["/subtask/state"]
-    after = [x for t, x in st if t + off > t_kill + 0.3
+    after = [x for t, x in st if t >= t_lost_s
              and x["phase"] in ("lift", "carry", "place")]  # held (not yet opening)
     figures = {"feedback_back_after_device_up_s": t_back - t_up,
                "feedback_back_after_restart_cmd_s": t_back - t_restart,
                "device_up_after_restart_cmd_s": t_up - t_restart,
-               "first_state_rx_after_up_s": t_first + off - t_up,
+               "latency_ms": 1e3 * latency(obs, victim.device_id),
                "lost_events": summary["thimbles"]["index"]["lost_events"],
                "object_dropped": m["object_dropped"],
                "min_squeeze_after_kill_n": min(x["squeeze_mean"] for x in after)}
