@@ -605,9 +605,11 @@ def _run_latency(seconds: float, rate_hz: float, *, connect: str | None, hardwar
         hs.recording = True
         gc.collect()
         gc.freeze()
+        cpu0 = _cpu_times()
         t_start = time.monotonic()
         k, seq, sent = _send_loop(hs, seconds, rate_hz, k, seq, record=True)
         wall = time.monotonic() - t_start
+        cpu1 = _cpu_times()
         time.sleep(0.005)  # the last command and pong arrive; the watchdog (50 ms) not yet
         raw = hs.query(b"fetch", timeout=60.0)
         hs.recording = False
@@ -645,10 +647,30 @@ def _run_latency(seconds: float, rate_hz: float, *, connect: str | None, hardwar
         "fit (min-RTT sample per 5 s window, line through them); error <= half the minimum "
         "round trip")
     result["machine"] = {"cpus": os.cpu_count(), "loadavg_1min": round(os.getloadavg()[0], 2),
-                         "python": sys.version.split()[0]}
+                         "python": sys.version.split()[0], **_cpu_share(cpu0, cpu1)}
     if err.strip():
         log.debug("device stderr:\n%s", err)
     return result
+
+
+def _cpu_times() -> list[int] | None:
+    """The machine's total CPU time counters (/proc/stat "cpu" line, in clock ticks)."""
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            return [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+
+
+def _cpu_share(c0: list[int] | None, c1: list[int] | None) -> dict[str, float]:
+    """Busy and stolen (hypervisor) share of all CPUs over the window [% of all cores]."""
+    if not c0 or not c1 or len(c0) < 8 or len(c1) < 8:
+        return {}
+    d = [b - a for a, b in zip(c0, c1, strict=False)]
+    total = sum(d[:8]) or 1
+    idle = d[3] + d[4]  # idle + iowait
+    return {"machine_busy_percent": round(100.0 * (total - idle) / total, 1),
+            "machine_steal_percent": round(100.0 * d[7] / total, 2)}
 
 
 def _window_meta(m0: dict[str, Any], m1: dict[str, Any]) -> dict[str, Any]:
@@ -703,4 +725,8 @@ def format_table(r: dict[str, Any]) -> str:
     lines.append(f"clock: {r['clock_note']}")
     lines.append(f"scheduling: host {r['scheduling']['host']}, device "
                  f"{r['scheduling']['device']}")
+    m = r["machine"]
+    lines.append(f"machine: {m['cpus']} CPUs, load average {m['loadavg_1min']}, busy "
+                 f"{m.get('machine_busy_percent', '?')} %, stolen "
+                 f"{m.get('machine_steal_percent', '?')} % during the window")
     return "\n".join(lines)
