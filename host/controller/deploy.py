@@ -756,7 +756,7 @@ def deploy(opts: DeployOptions, say: Printer = print) -> DeployResult:
         if opts.dry_run:
             stage = "<stage>"
             say(f"[3/{n}] target {opts.target.describe()}: would run "
-                f"{shlex.join(opts.target.ssh_argv(probe))}")
+                f"{shlex.join(opts.target.ssh_argv(f'sh -c {shlex.quote(probe)}'))}")
             say(f"[4/{n}] copy: would run {shlex.join(opts.target.scp_argv(files, stage))}")
             script = install_script(opts, stage, wheel.name, digest, extra, bool(creds),
                                     [d.name for d in docs])
@@ -769,7 +769,9 @@ def deploy(opts: DeployOptions, say: Printer = print) -> DeployResult:
             return result
 
         # 3. target
-        out = _run(opts.target.ssh_argv(probe), timeout=opts.target.connect_timeout + 30,
+        # sh -c: the probe is sh, whatever the remote user's login shell is
+        out = _run(opts.target.ssh_argv(f"sh -c {shlex.quote(probe)}"),
+                   timeout=opts.target.connect_timeout + 30,
                    step=f"target {opts.target.describe()}")
         facts = dict(line.split("=", 1) for line in out.splitlines() if "=" in line)
         stage = facts.get("stage", "")
@@ -820,6 +822,11 @@ def deploy(opts: DeployOptions, say: Printer = print) -> DeployResult:
                 + ("see `journalctl -u pi-thimble` on the target" if opts.init == "systemd"
                    else f"see {layout.logfile} on the target"))
         result.alive = alive
+        deployed = result.remote.get("version")
+        if deployed and alive["firmware_version"] != deployed:
+            raise DeployError(f"alive: device {cfg.device.id} answers with firmware "
+                              f"{alive['firmware_version']} but {deployed} was installed: "
+                              "another process with this device id is running")
         say(f"[6/{n}] alive: device {cfg.device.id} ({alive['name']}) on Zenoh via "
             f"{', '.join(endpoints)} after {alive['after_s']:.1f} s: mode {alive['mode']} "
             f"({alive['reason']}), firmware {alive['firmware_version']}, protocol "
