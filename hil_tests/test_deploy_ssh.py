@@ -2,14 +2,16 @@
 directory, --init none, the device on the emulator; alive on Zenoh, re-run safe, bad config
 refused before anything is copied.
 
-Needs Debian's openssh-server (`make test` installs it as root); skipped with the reason when
-/usr/sbin/sshd is missing and we are not root.
+Needs Debian's openssh-server (`make test` installs it as root); skipped with the reason only
+when /usr/sbin/sshd is missing and we are not root. As root the deploy logs in as root;
+otherwise the test's sshd runs as this user and lets only this user in.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import pwd
 import signal
 import socket
 import subprocess
@@ -41,12 +43,13 @@ class Sshd:
 
     proc: subprocess.Popen[bytes]
     port: int
+    user: str
     key: Path
     known_hosts: Path
     log: Path
 
     def deploy_args(self) -> list[str]:
-        return ["root@127.0.0.1", "--port", str(self.port), "--identity", str(self.key),
+        return [f"{self.user}@127.0.0.1", "--port", str(self.port), "--identity", str(self.key),
                 "--ssh-config", "/dev/null", "--known-hosts", str(self.known_hosts),
                 "--ssh-option", "StrictHostKeyChecking=yes"]
 
@@ -57,13 +60,15 @@ class Sshd:
 
 @pytest.fixture(scope="module")
 def sshd(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sshd]:
+    root = os.geteuid() == 0
     if not SSHD.exists():
-        if os.geteuid() != 0:
+        if not root:
             pytest.skip("/usr/sbin/sshd missing and not root: `sudo make test` (or apt-get "
                         "install openssh-server) enables this test")
         pytest.fail("/usr/sbin/sshd missing: `make test` installs openssh-server as root")
-    if os.geteuid() != 0:
-        pytest.skip("the test sshd logs in as root@127.0.0.1: needs root")
+    # as root the test logs in as root; otherwise sshd runs as this user and can only let
+    # this user in (UsePAM no, StrictModes no, files in tmp)
+    user = "root" if root else pwd.getpwuid(os.geteuid()).pw_name
     tmp = tmp_path_factory.mktemp("sshd")
     for name in ("host_key", "client_key"):
         subprocess.run(["ssh-keygen", "-q", "-t", "ed25519", "-N", "", "-C", name, "-f",
@@ -88,7 +93,8 @@ StrictModes no
 Subsystem sftp internal-sftp
 LogLevel VERBOSE
 """)
-    os.makedirs("/run/sshd", mode=0o755, exist_ok=True)  # sshd's privilege separation dir
+    if root:
+        os.makedirs("/run/sshd", mode=0o755, exist_ok=True)  # sshd's privilege separation dir
     log = tmp / "sshd.log"
     with open(log, "wb") as logf:
         proc = subprocess.Popen([str(SSHD), "-D", "-e", "-f", str(cfg)], stdout=logf,
@@ -105,7 +111,7 @@ LogLevel VERBOSE
                 if time.monotonic() > deadline:
                     raise AssertionError(f"sshd not listening: {log.read_text()}") from None
                 time.sleep(0.05)
-        yield Sshd(proc, port, tmp / "client_key", tmp / "known_hosts", log)
+        yield Sshd(proc, port, user, tmp / "client_key", tmp / "known_hosts", log)
     finally:
         proc.terminate()
         try:
@@ -265,7 +271,7 @@ def test_deploy_over_ssh_alive_and_rerun_safe(sshd: Sshd, tmp_path: Path,
         assert "venv " in out and ": created" in out
         assert "wheel pi_thimble-" in out and "installed" in out
         assert f"alive: device {DEVICE_ID} (deployed) on Zenoh via {endpoint}" in out
-        assert f"deployed pi-thimble {__version__} to root@127.0.0.1:{sshd.port}" in out
+        assert f"deployed pi-thimble {__version__} to {sshd.user}@127.0.0.1:{sshd.port}" in out
         # the layout
         assert (target / "opt/pi-thimble/venv/bin/pi-thimble").is_file()
         assert (target / "etc/pi-thimble/thimble.toml").read_text() == cfg.read_text()
