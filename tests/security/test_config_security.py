@@ -184,3 +184,35 @@ def test_shipped_configs() -> None:
 ])
 def test_loopback_classification(ep, loop) -> None:
     assert security.is_loopback(ep) is loop
+
+
+def test_identity_folders_and_their_cn_lists(pki, tmp_path, caplog) -> None:
+    ident, hosts, devices = security.keys_dir_identity(pki.router)
+    assert ident == pki.router
+    assert hosts == ["pt-host", "pt-router-lab"]
+    assert devices == ["pt-thimble-dev3", "pt-thimble-dev4"]
+    # a folder outside a keys directory (the Pi's /etc/pi-thimble/tls): no CN lists, so the
+    # host role accepts states from every CA-certified peer, and says so
+    lone = tmp_path / "tls"
+    lone.mkdir()
+    for f in ("ca.pem", "cert.pem", "key.pem"):
+        (lone / f).write_bytes((pki.host / f).read_bytes())
+    (lone / "key.pem").chmod(0o600)
+    assert security.keys_dir_identity(lone) == (lone, [], [])
+    caplog.set_level(logging.WARNING)
+    conf = zenoh_config.config_from(host_args("--tls-dir", str(lone), "--connect",
+                                              "tls/127.0.0.1:7447"), None)
+    assert "no thimble certificate CN known" in caplog.text
+    pol = {p["id"]: p for p in get(conf, "access_control")["policies"]}
+    assert pol["states"]["subjects"] == ["any-peer"]
+
+
+def test_a_key_readable_by_others_is_warned(pki, tmp_path, caplog) -> None:
+    d = tmp_path / "loose"
+    d.mkdir()
+    for f in ("ca.pem", "cert.pem", "key.pem"):
+        (d / f).write_bytes((pki.host / f).read_bytes())
+    (d / "key.pem").chmod(0o644)
+    caplog.set_level(logging.WARNING)
+    security.TlsFiles.in_dir(d).check("--tls-dir")
+    assert "readable by others" in caplog.text
