@@ -233,6 +233,12 @@ def test_bench_latency_short_real_run():
     assert r["stages_state_us"]["period_start_to_adc_read_done"]["p50"] >= 0
     # on one machine the ping-pong's offset check sees ~0 (within half the least round trip)
     assert abs(r["clock_offset_check_us"]) <= r["clock_offset_check_bound_us"] + 1.0
+    # the device process the command started is gone
+    import psutil
+
+    left = [q for q in psutil.process_iter(["cmdline"])
+            if r["endpoint"] in " ".join(q.info["cmdline"] or [])]
+    assert not left, left
 
 
 def test_bench_latency_rejects_bad_arguments():
