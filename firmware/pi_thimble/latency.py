@@ -59,7 +59,7 @@ log = logging.getLogger(__name__)
 
 PING = struct.Struct("<Qd")  #: seq, host send time [s]
 PONG = struct.Struct("<Qdd")  #: seq, host send time [s], device receive time [s]
-MAX_SAMPLES = 1 << 21  #: per series; older than a reset or beyond this are not kept
+MAX_SAMPLES = 1 << 19  #: per series (87 min at 100 Hz); beyond it nothing is kept until a reset
 
 CMD_FIELDS = ("t_host", "t_cb", "t_lock", "t_ik0", "t_ik1", "t_drv", "t_chip", "t_applied")
 STATE_FIELDS = ("t_device", "t_conv", "t_adc", "t_put", "t_put_ret")
