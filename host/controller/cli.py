@@ -75,7 +75,13 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    return int(args.func(args) or 0)
+    from pi_thimble.errors import ConfigError
+
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as exc:  # a bad flag or config value: say which, no traceback
+        print(f"thimble-host {args.command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -24,9 +24,22 @@ def zenoh_config(args: argparse.Namespace, *, connect: tuple[str, ...] = (),
     from pi_thimble.zenoh_config import config_from
 
     if args.connect is None and args.listen is None and args.zenoh_config is None:
+        if uses_tls(args):  # the same default endpoints, over mutual TLS
+            connect = tuple(_as_tls(e) for e in connect)
+            listen = tuple(_as_tls(e) for e in listen)
         args = argparse.Namespace(**{**vars(args), "connect": list(connect) or None,
                                      "listen": list(listen) or None})
     return config_from(args, None)
+
+
+def uses_tls(args: argparse.Namespace) -> bool:
+    """True when any of the mutual-TLS flags (--tls-dir, --tls-ca/-cert/-key) is given."""
+    return any(getattr(args, k, None) for k in ("tls_dir", "tls_ca", "tls_cert", "tls_key"))
+
+
+def _as_tls(endpoint: str) -> str:
+    proto, _, addr = endpoint.partition("/")
+    return f"tls/{addr}" if proto == "tcp" else endpoint
 
 
 def join_zenoh_callback_threads(timeout: float = 2.0) -> bool:

@@ -116,7 +116,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"thimble-host run: {exc}", file=sys.stderr)
         return 2
     specs = [ThimbleSpec(n, i, seed=args.seed * 10 + i) for n, i in thimbles]
-    services = ThimbleServices(specs) if (args.emulated_thimbles and specs) else None
+    keys_dir = getattr(args, "tls_dir", None)
+    services = ThimbleServices(specs, keys_dir=keys_dir) \
+        if (args.emulated_thimbles and specs) else None
     zs = None
     clients: dict[str, Any] = {}
     operator = None
@@ -125,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if services is not None:
             services.start()
-            zconf = host_zenoh_config(services.endpoints)
+            zconf = host_zenoh_config(services.endpoints, keys_dir)
         else:
             zconf = zenoh_config(args, connect=DEVICE_ENDPOINTS)
         if specs or args.operator == "zenoh":
