@@ -57,7 +57,9 @@ def test_hostile_peer_rejected_counted_limits_kept(service_factory, free_port_fa
     if hil.on_pi:
         import os
 
-        endpoint = os.environ["THIMBLE_HIL_ENDPOINT"]
+        endpoint = os.environ.get("THIMBLE_HIL_ENDPOINT", "")
+        if not endpoint:
+            pytest.fail("THIMBLE_HIL=pi needs THIMBLE_HIL_ENDPOINT=tcp/<pi>:7447")
         dev = int(os.environ.get("THIMBLE_HIL_DEVICE", "1"))
         svc = None
     else:
