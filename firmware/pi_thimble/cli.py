@@ -20,11 +20,15 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pi_thimble import __version__
 from pi_thimble.config import CanLinkConfig, Config, SerialLinkConfig, ZenohLinkConfig
 from pi_thimble.errors import ConfigError, ThimbleError
+
+if TYPE_CHECKING:
+    from pi_thimble.device import DeviceService
+    from pi_thimble.sdnotify import Notifier
 
 log = logging.getLogger("pi_thimble")
 
@@ -103,7 +107,7 @@ def open_links(cfg: Config, args: argparse.Namespace | None, service: Any) -> li
     return links
 
 
-def systemd_hooks(service: Any, notifier: Any, status: str) -> None:
+def systemd_hooks(service: DeviceService, notifier: Notifier, status: str) -> None:
     """Feed systemd from the device loop: ``service.on_period`` (called on the loop thread at
     the end of every period) sends ``READY=1`` with ``status`` after the first period (links
     attached, the loop runs), then ``WATCHDOG=1`` at most every half watchdog time, and a
@@ -117,7 +121,7 @@ def systemd_hooks(service: Any, notifier: Any, status: str) -> None:
     if not notifier.enabled:
         return
     ready = False
-    last_mode: Any = None
+    last_mode: tuple[Any, Any] | None = None
 
     def on_period(now: float) -> None:
         nonlocal ready, last_mode
@@ -135,7 +139,7 @@ def systemd_hooks(service: Any, notifier: Any, status: str) -> None:
 
 def run_service(cfg: Config, args: argparse.Namespace | None, *,
                 duration: float | None = None, install_signals: bool = True,
-                notifier: Any = None) -> Any:
+                notifier: Notifier | None = None) -> Any:
     """Open hardware and links, run the device loop until a signal (or ``duration``).
 
     The loop runs on its own thread; the main thread only waits and handles signals, so a
