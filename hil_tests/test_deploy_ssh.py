@@ -398,3 +398,34 @@ def test_install_script_is_valid_sh(tmp_path: Path, init: str) -> None:
         or "SPEC='/opt/pi-thimble/wheels/pi_thimble-0.1.0-py3-none-any.whl[spi,i2c]'" in text
     if init == "systemd":
         assert "systemctl restart" in text and "useradd --system" in text
+
+
+def test_extras_endpoints_and_ssh_options() -> None:
+    """The pure parts: extras from the config, where the alive check connects, ssh argv."""
+    from pi_thimble import config
+
+    from host.controller.deploy import DeployError, SshTarget, check_endpoints, extras_for
+
+    pi = config.loads('[hardware]\nbackend = "pi"\n[hardware.adc]\nchip = "ads1115"\n'
+                      '[hardware.servos]\ndriver = "lgpio"\n')
+    assert extras_for(pi) == ("gpio", "i2c")
+    assert extras_for(config.loads('[hardware]\nbackend = "emulated"\n')) == ()
+    cfg = config.loads('[[links]]\ntype = "zenoh"\nsecurity = "none"\n'
+                       'listen = ["tcp/0.0.0.0:7447", "tcp/127.0.0.1:7448"]\n'
+                       'connect = ["tcp/192.168.1.10:7447"]\n'
+                       '[[links]]\ntype = "serial"\nurl = "/dev/ttyUSB0"\n')
+    assert extras_for(cfg) == ("serial",)
+    assert check_endpoints(cfg, "thimble1") == (
+        "tcp/thimble1:7447", "tcp/127.0.0.1:7448", "tcp/192.168.1.10:7447")
+    t = SshTarget.parse("pi@thimble1", port=2222, identity="/k", ssh_config="/dev/null",
+                        known_hosts="/kh", options=("StrictHostKeyChecking=yes",))
+    argv = t.ssh_argv("true")
+    assert argv[:3] == ["ssh", "-F", "/dev/null"] and argv[-3:] == ["pi@thimble1", "--", "true"]
+    joined = " ".join(argv)
+    assert "BatchMode=yes" in joined and "IdentitiesOnly=yes" in joined and "-p 2222" in joined
+    assert "accept-new" not in joined and "StrictHostKeyChecking=yes" in joined
+    assert t.scp_argv([Path("/a.whl")], "/tmp/s")[-2:] == ["/a.whl", "pi@thimble1:/tmp/s/"]
+    assert SshTarget.parse("root@::1").scp_argv([Path("/a")], "/s")[-1] == "root@[::1]:/s/"
+    for bad in ("", "-oProxyCommand=x", "a b"):
+        with pytest.raises(DeployError):
+            SshTarget.parse(bad)
