@@ -7,7 +7,6 @@ environment is what every HIL test does (hil_tests/conftest.py start_service).""
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -85,20 +84,26 @@ def test_wheel_holds_the_package_and_its_unit_only(wheel: Path) -> None:
     assert "pi_thimble/default.toml" in names and "pi_thimble/sdnotify.py" in names
 
 
-def test_the_digest_ignores_build_timestamps(tmp_path: Path) -> None:
-    """Two builds of one source snapshot (copied once: the tree may change meanwhile) differ
-    in their zip timestamps, not in their digest; a changed file changes the digest."""
-    src = tmp_path / "src"
-    shutil.copytree(FIRMWARE, src, ignore=shutil.ignore_patterns("build", "*.egg-info",
-                                                                 "__pycache__"))
-    a = build_wheel(src, tmp_path / "a")
-    os.utime(src / "pi_thimble" / "cli.py")  # touched (its old mtime was kept by the copy)
-    b = build_wheel(src, tmp_path / "b")
-    assert wheel_digest(a) == wheel_digest(b)
-    with (src / "pi_thimble" / "cli.py").open("a") as f:
-        f.write("\n# changed\n")
-    c = build_wheel(src, tmp_path / "c")
-    assert wheel_digest(c) != wheel_digest(a)
+def _rewrite(src: Path, dst: Path, *, date_time: tuple[int, ...] | None = None,
+             change: str | None = None) -> Path:
+    """A copy of the wheel with other zip timestamps, or one member's content changed."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for info in zin.infolist():
+            data = zin.read(info)
+            if date_time is not None:
+                info.date_time = date_time
+            zout.writestr(info, data + b"\n# changed\n" if info.filename == change else data)
+    return dst
+
+
+def test_the_digest_ignores_zip_timestamps(wheel: Path, tmp_path: Path) -> None:
+    """The digest covers names and contents, not timestamps (that two real builds of the same
+    tree agree is shown by the deploy re-run in hil_tests/test_deploy_ssh.py: 'unchanged')."""
+    later = _rewrite(wheel, tmp_path / "later.whl", date_time=(2031, 1, 2, 3, 4, 6))
+    assert later.read_bytes() != wheel.read_bytes()
+    assert wheel_digest(later) == wheel_digest(wheel)
+    changed = _rewrite(wheel, tmp_path / "changed.whl", change="pi_thimble/cli.py")
+    assert wheel_digest(changed) != wheel_digest(wheel)
 
 
 def test_clean_venv_has_no_host_dependency(clean_venv: CleanVenv) -> None:
