@@ -60,6 +60,11 @@ _PROTOCOLS = ("tcp", "udp", "tls", "quic", "unixsock-stream", "ws", "serial", "u
 #: back within 2 s of a device's restart, data again within 5 s of a router's)
 RECONNECT_RETRY: dict[str, float] = {"period_init_ms": 100, "period_max_ms": 500,
                                      "period_increase_factor": 2}
+#: transmit queue length [batches] of the two priorities the thimble streams use (commands
+#: REAL_TIME, states DATA_HIGH; Zenoh's default is 2): with congestion control DROP a sender
+#: whose transmit task is held off for a few periods on a starved CPU dropped samples
+#: (issue 7 soak); 16 express batches bridge 160 ms at 100 Hz, and never block the publisher
+TX_QUEUE_SIZE: dict[str, int] = {"real_time": 16, "data_high": 16}
 
 
 def _endpoints(field: str, values: Iterable[str] | str | None) -> list[str]:
@@ -117,6 +122,8 @@ def make_config(
         conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
         if base is None:
             conf.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
+            for prio, n in TX_QUEUE_SIZE.items():
+                conf.insert_json5(f"transport/link/tx/queue/size/{prio}", json.dumps(n))
         if tls is not None:
             conf.insert_json5("transport/link/tls", json.dumps(security.tls_json(tls)))
         if acl is not None:
