@@ -7,7 +7,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test env lint experiments lock clean sshd deploy
+.PHONY: demo test env lint experiments wiring wiring-check lock clean sshd deploy
 
 # openssh-server for hil_tests/test_deploy_ssh.py (the test starts its own sshd on 127.0.0.1).
 # Installed only by `make test`, only when missing and only as root; `make demo` never needs it.
@@ -66,8 +66,17 @@ lint: $(STAMP)
 experiments: $(STAMP)
 	$(PY) scripts/run_experiments.py
 
+# redraw docs/wiring/ from the default device config (or check that it is up to date)
+wiring: $(STAMP)
+	$(PY) scripts/gen_wiring.py
+
+wiring-check: $(STAMP)
+	$(PY) scripts/gen_wiring.py --check
+
 lock:
-	$(PY) -m pip freeze --all --exclude-editable | grep -v -E '^(pi-thimble|thimble-host)' > requirements.lock.new
+	{ echo "# Exact versions for a fresh machine (host + dev tools). Regenerate with: make lock"; \
+	  $(PY) -m pip freeze --all --exclude-editable | grep -v -E '^(pi-thimble|thimble-host|pip)=='; \
+	} > requirements.lock.new
 	mv requirements.lock.new requirements.lock
 
 clean:
