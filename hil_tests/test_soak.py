@@ -22,7 +22,7 @@ SOAK_S = 110.0  # session time [s]; + start-up and the warm-up ≈ 2 min
 WARMUP_S = 25.0  # [s] after the host started
 SAMPLE_S = 2.0
 MAX_GROWTH_MB = 5.0
-LOSS_STARVED = 0.01  # loss allowed only when the host could not keep up with real time
+LOSS_STARVED = 0.002  # loss allowed only when the host could not keep up with real time
 
 pytestmark = pytest.mark.timeout(400)
 
