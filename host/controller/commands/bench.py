@@ -282,10 +282,22 @@ def run_latency_cmd(args: argparse.Namespace) -> int:
         return 1
     r = best_of(runs)
     if args.json:
-        print(json.dumps(r, allow_nan=True))
+        print(json.dumps(_finite_or_null(r), allow_nan=False))
     else:
         print(format_table(r))
     return 0
+
+
+def _finite_or_null(x: object) -> object:
+    """NaN / ±inf → None (null) everywhere in a JSON-bound structure (a stage without
+    samples, e.g. the ADC conversion stamp on a Pi, has no figures)."""
+    if isinstance(x, float):
+        return x if x == x and x not in (float("inf"), float("-inf")) else None
+    if isinstance(x, dict):
+        return {k: _finite_or_null(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite_or_null(v) for v in x]
+    return x
 
 
 def _cpus() -> int | None:
