@@ -62,7 +62,7 @@ class SafetySection:
     """Watchdog, safe-pose ramp, force-cap release and fault retry (DESIGN.md §4)."""
 
     watchdog_s: float = 0.050  #: no valid command for this long → SAFE [s]
-    safe_ramp_s: float = 0.040  #: ramp time from the held pose to the safe pose [s]
+    safe_ramp_s: float = 0.030  #: ramp time from the held pose to the safe pose [s]
     force_release_ratio: float = 0.7  #: FORCE_CAP clears below this fraction of the cap [-]
     force_hold_s: float = 0.2  #: …and after the force stayed below it this long [s]
     retry_backoff_s: tuple[float, ...] = (0.05, 0.1, 0.2, 0.5, 1.0)  #: FAULT retry delays [s]

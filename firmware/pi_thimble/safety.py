@@ -42,7 +42,7 @@ class SafetyParams:
     """Parameters of the machine (from the config's [safety] and [limits])."""
 
     watchdog_s: float = 0.050  #: [s]
-    safe_ramp_s: float = 0.040  #: [s], ≤ 0.1
+    safe_ramp_s: float = 0.030  #: [s], ≤ 0.1
     force_cap: float = 5.0  #: [N]
     force_release_ratio: float = 0.7  #: [-]
     force_hold_s: float = 0.2  #: [s]
