@@ -542,15 +542,51 @@ def _encode_state_fast(m: State) -> bytes | None:
         m.overruns)
 
 
+_COMMAND_WIRE: Final = struct.Struct(HEADER.format + COMMAND_LAYOUT.format[1:])
+_COMMAND_HEAD: Final = (MAGIC, PROTOCOL_VERSION, int(MsgType.COMMAND), COMMAND_LAYOUT.size)
+#: the smallest ttl the fast path takes [s]: anything above rounds to a non-zero binary32, so
+#: ``0 < ttl`` then holds after the rounding too (smaller ones take the full path)
+_TTL_FAST_MIN: Final[float] = 1e-30
+
+
+def _encode_command_fast(m: Command) -> bytes | None:
+    """The host's Command, packed in one call when every field is plainly valid.
+
+    Same rule as :func:`_encode_state_fast`: exact types, values inside the binary32 bounds
+    (NaN fails every comparison); anything else returns None and takes the validating path.
+    """
+    f = float
+    if not (
+        type(m.device_id) is int and 0 <= m.device_id <= U16_MAX
+        and type(m.seq) is int and 0 <= m.seq <= U32_MAX
+        and type(m.mode) is CommandMode
+        and type(m.t_host) is f and -math.inf < m.t_host < math.inf
+        and type(m.alpha) is f and -ANGLE_MAX <= m.alpha <= ANGLE_MAX
+        and type(m.beta) is f and -ANGLE_MAX <= m.beta <= ANGLE_MAX
+        and type(m.d) is f and 0.0 <= m.d <= D_MAX
+        and type(m.ttl) is f and _TTL_FAST_MIN < m.ttl <= TTL_MAX
+        and type(m.force_target) is f and 0.0 <= m.force_target <= FORCE_TARGET_MAX
+    ):
+        return None
+    return _COMMAND_WIRE.pack(
+        *_COMMAND_HEAD, m.device_id, int(m.mode), 0, m.seq, m.t_host, m.alpha, m.beta, m.d,
+        m.ttl, m.force_target)
+
+
 def encode(msg: Message) -> bytes:
     """Encode one message to its fixed little-endian layout (header included).
 
     Raises :class:`ProtocolError` (BAD_TYPE, NOT_FINITE, OUT_OF_RANGE) for a message the
-    protocol does not allow, so nothing undecodable is ever sent. A State that is plainly
-    valid (the device loop's, every period) is packed by one cached Struct.
+    protocol does not allow, so nothing undecodable is ever sent. A Command or State that is
+    plainly valid (the host's, the device loop's) is packed by one cached Struct.
     """
-    if type(msg) is State:
-        raw = _encode_state_fast(msg)
+    t = type(msg)
+    if t is State:
+        raw = _encode_state_fast(msg)  # type: ignore[arg-type]
+        if raw is not None:
+            return raw
+    elif t is Command:
+        raw = _encode_command_fast(msg)  # type: ignore[arg-type]
         if raw is not None:
             return raw
     mtype = TYPE_OF.get(type(msg))
@@ -597,8 +633,74 @@ def peek_type(buf: bytes) -> MsgType:
     return t
 
 
+# Decoding fast paths: the exact header of a Command or State (magic, version, type and
+# length in one comparison) and the buffer's exact size, then the same checks as the full path
+# written out inline. Anything that fails them is decoded again by the full path, which names
+# the reason (so the outcome, message or ProtocolError, is always the full path's).
+_COMMAND_HEADER_BYTES: Final[bytes] = HEADER.pack(*_COMMAND_HEAD)
+_STATE_HEADER_BYTES: Final[bytes] = HEADER.pack(*_STATE_HEAD)
+_COMMAND_SIZE: Final[int] = HEADER.size + COMMAND_LAYOUT.size
+_STATE_SIZE: Final[int] = HEADER.size + STATE_LAYOUT.size
+_COMMAND_MODES: Final[dict[int, CommandMode]] = {int(m): m for m in CommandMode}
+_MODES: Final[dict[int, Mode]] = {int(m): m for m in Mode}
+_REASONS: Final[dict[int, ModeReason]] = {int(m): m for m in ModeReason}
+_STATE_FLAGS: Final[dict[int, StateFlags]] = {
+    i: StateFlags(i) for i in range(int(sum(StateFlags)) + 1)}
+_new = object.__new__
+
+
+def _decode_command_fast(b: bytes) -> Command | None:
+    """A Command whose header and size are exact; None if any check fails."""
+    dev, mode, res, seq, t_host, alpha, beta, d, ttl, ft = COMMAND_LAYOUT.unpack_from(b, 6)
+    cmode = _COMMAND_MODES.get(mode)
+    if not (
+        res == 0 and cmode is not None and -math.inf < t_host < math.inf
+        and -ANGLE_MAX <= alpha <= ANGLE_MAX and -ANGLE_MAX <= beta <= ANGLE_MAX
+        and 0.0 <= d <= D_MAX and 0.0 < ttl <= TTL_MAX and 0.0 <= ft <= FORCE_TARGET_MAX
+    ):
+        return None
+    # A frozen dataclass's __init__ sets each field through object.__setattr__; filling the
+    # instance dict at once gives the same object (fields, eq, hash, repr, pickle) for less.
+    msg = _new(Command)
+    msg.__dict__.update(device_id=dev, seq=seq, t_host=t_host, alpha=alpha, beta=beta, d=d,
+                        ttl=ttl, mode=cmode, force_target=ft)
+    return msg  # type: ignore[no-any-return]
+
+
+def _decode_state_fast(b: bytes) -> State | None:
+    """A State whose header and size are exact; None if any check fails."""
+    v = STATE_LAYOUT.unpack_from(b, 6)
+    dev, mode, reason, seq, t_dev, force, adc, alpha, beta, d, p0, p1, p2, flags, res = v[:15]
+    smode, sreason, sflags = _MODES.get(mode), _REASONS.get(reason), _STATE_FLAGS.get(flags)
+    if not (
+        res == 0 and smode is not None and sreason is not None and sflags is not None
+        and -math.inf < t_dev < math.inf and -FORCE_MAX <= force <= FORCE_MAX
+        and -ANGLE_MAX <= alpha <= ANGLE_MAX and -ANGLE_MAX <= beta <= ANGLE_MAX
+        and 0.0 <= d <= D_MAX and 0.0 <= p0 <= PULSE_MAX_US and 0.0 <= p1 <= PULSE_MAX_US
+        and 0.0 <= p2 <= PULSE_MAX_US
+    ):
+        return None
+    msg = _new(State)
+    msg.__dict__.update(
+        device_id=dev, seq=seq, t_device=t_dev, force=force, adc_raw=adc, alpha=alpha,
+        beta=beta, d=d, pulses_us=(p0, p1, p2), mode=smode, reason=sreason,
+        rejected=v[15 : 15 + N_REJECT], watchdog_trips=v[15 + N_REJECT],
+        overruns=v[16 + N_REJECT], flags=sflags)
+    return msg  # type: ignore[no-any-return]
+
+
 def decode(buf: bytes | bytearray | memoryview) -> Message:
     """Decode one message; raises :class:`ProtocolError` (and nothing else) when invalid."""
+    if type(buf) is bytes:  # the links' common case: one Command or State
+        n = len(buf)
+        if n == _COMMAND_SIZE and buf.startswith(_COMMAND_HEADER_BYTES):
+            cmd = _decode_command_fast(buf)
+            if cmd is not None:
+                return cmd
+        elif n == _STATE_SIZE and buf.startswith(_STATE_HEADER_BYTES):
+            st = _decode_state_fast(buf)
+            if st is not None:
+                return st
     try:
         b = bytes(buf)
     except (TypeError, ValueError):
