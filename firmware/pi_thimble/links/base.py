@@ -36,6 +36,8 @@ from pi_thimble.protocol import (
 )
 
 log = logging.getLogger(__name__)
+_monotonic = time.monotonic
+_new = object.__new__
 
 Role = Literal["device", "host"]
 ROLES: tuple[str, ...] = ("device", "host")
@@ -132,6 +134,8 @@ class Link(ABC):
         self._cb_errors = 0
         self._req_seq = 0
         self._closed = False
+        self._receives = RECEIVES[role]
+        self._sends = SENDS[role]
 
     # ------------------------------------------------------------------ public interface
 
@@ -143,7 +147,7 @@ class Link(ABC):
         """
         if self._closed:
             raise LinkError(f"{self.describe()}: send on a closed link")
-        if not isinstance(msg, SENDS[self.role]):
+        if not isinstance(msg, self._sends):
             raise LinkError(
                 f"{self.describe()}: a {self.role} link sends "
                 f"{[c.__name__ for c in SENDS[self.role]]}, not {type(msg).__name__}"
@@ -174,6 +178,11 @@ class Link(ABC):
                 send_dropped=self._dropped,
                 callback_errors=self._cb_errors,
             )
+
+    def rejected_counts(self) -> tuple[int, ...]:
+        """The rejection counters by Reject (length N_REJECT): ``stats.rejected`` alone."""
+        with self._lock:
+            return tuple(self._rejected)
 
     def request_info(self, timeout: float = 1.0) -> Info | None:
         """Host side: ask the device for its Info and wait up to ``timeout`` [s] for it."""
@@ -255,15 +264,17 @@ class Link(ABC):
         """Accept one decoded message: role and device checks, gaps, latest, callbacks."""
         if self._closed:
             return
-        now = time.monotonic() if t_rx is None else t_rx
+        now = _monotonic() if t_rx is None else t_rx
         cls = type(msg)
-        if not isinstance(msg, RECEIVES[self.role]):
+        if not isinstance(msg, self._receives):
             self._reject(Reject.BAD_TYPE)
             return
         if msg.device_id != self.device_id:
             self._reject(Reject.WRONG_DEVICE)
             return
         seq = getattr(msg, "seq", None)
+        latest = self._latest
+        rx = _new(Received)
         with self._lock:
             if seq is not None:
                 last = self._last_seq.get(cls)
@@ -275,13 +286,17 @@ class Link(ABC):
                 self._last_seq[cls] = seq
             self._received += 1
             self._last_rx = now
-            prev = self._latest.get(cls)
-            self._latest[cls] = Received(msg, now, (prev.count if prev else 0) + 1)
+            prev = latest.get(cls)
+            # Received is frozen: its dict is filled at once rather than field by field
+            # through object.__setattr__ (same instance, a fraction of the cost per message)
+            rx.__dict__.update(msg=msg, t_rx=now, count=(prev.count if prev else 0) + 1)
+            latest[cls] = rx
             if cls is Info:
                 self._info_cv.notify_all()
-        if self.on_message is not None:
+        cb = self.on_message
+        if cb is not None:
             try:
-                self.on_message(msg)
+                cb(msg)
             except Exception:
                 with self._lock:
                     self._cb_errors += 1

@@ -23,7 +23,16 @@ from typing import Any
 
 from pi_thimble.errors import LinkError
 from pi_thimble.links.base import InfoProvider, Link, OnMessage, Role
-from pi_thimble.protocol import Info, InfoRequest, Message, ProtocolError, decode, encode
+from pi_thimble.protocol import (
+    Command,
+    Info,
+    InfoRequest,
+    Message,
+    ProtocolError,
+    State,
+    decode,
+    encode,
+)
 
 log = logging.getLogger(__name__)
 
@@ -117,11 +126,16 @@ class ZenohLink(Link):
 
     def _on_sample(self, sample: Any) -> None:
         try:
-            payload = sample.payload.to_bytes()
+            payload = sample.payload.to_bytes()  # the cheapest ZBytes → bytes (bytes(): 2×)
         except Exception:  # never let anything out of a zenoh callback
             log.exception("zenoh sample without a readable payload")
             return
-        self._on_bytes(payload)
+        try:
+            msg = decode(payload)
+        except ProtocolError as e:
+            self._reject(e.reason)
+            return
+        self._deliver(msg)
 
     def _on_query(self, query: Any) -> None:
         try:
@@ -178,6 +192,16 @@ class ZenohLink(Link):
         return self._session
 
     def _send(self, msg: Message) -> bool:
+        t = type(msg)
+        if t is Command or t is State:  # the periodic ones: one put on the declared publisher
+            try:
+                self._pub.put(encode(msg))
+                return True
+            except ProtocolError:
+                raise
+            except Exception as e:  # session closed or transport refused: count, not raise
+                log.debug("%s: send failed: %s", self.describe(), e)
+                return False
         try:
             if isinstance(msg, Info):
                 self._info = msg  # served by the queryable
