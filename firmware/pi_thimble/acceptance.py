@@ -42,6 +42,8 @@ from pi_thimble.protocol import (
 # The physical envelope is the protocol's (binary32-rounded) range, repeated defensively here
 # because a Command object can also be built in-process.
 _U32 = 1 << 32
+_NUMBER = (int, float)
+_isfinite = math.isfinite
 
 
 @dataclass(frozen=True)
@@ -76,9 +78,9 @@ def check(cmd: Command, t_rx: float, device_id: int, state: AcceptState, *,
     """
     if cmd.device_id != device_id:
         return Reject.WRONG_DEVICE
-    floats = (cmd.t_host, cmd.alpha, cmd.beta, cmd.d, cmd.ttl, cmd.force_target)
-    if not all(isinstance(x, int | float) and math.isfinite(x) for x in floats):
-        return Reject.NOT_FINITE
+    for x in (cmd.t_host, cmd.alpha, cmd.beta, cmd.d, cmd.ttl, cmd.force_target):
+        if not (isinstance(x, _NUMBER) and _isfinite(x)):
+            return Reject.NOT_FINITE
     if not _in_envelope(cmd):
         return Reject.OUT_OF_RANGE
 
@@ -105,10 +107,13 @@ def check(cmd: Command, t_rx: float, device_id: int, state: AcceptState, *,
 
 
 def _in_envelope(cmd: Command) -> bool:
-    try:
-        mode_ok = CommandMode(cmd.mode) in (CommandMode.POSE, CommandMode.FORCE)
-    except ValueError:
-        mode_ok = False
+    if type(cmd.mode) is CommandMode:  # a decoded command's (no enum lookup)
+        mode_ok = True
+    else:
+        try:
+            mode_ok = CommandMode(cmd.mode) in (CommandMode.POSE, CommandMode.FORCE)
+        except ValueError:
+            mode_ok = False
     return (mode_ok
             and isinstance(cmd.seq, int) and 0 <= cmd.seq < _U32
             and abs(cmd.alpha) <= ANGLE_MAX and abs(cmd.beta) <= ANGLE_MAX

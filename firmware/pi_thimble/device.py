@@ -395,16 +395,17 @@ class DeviceService:
         if acceptance.expired_at(cmd, t_rx, now):
             self._rejected[int(Reject.EXPIRED)] += 1
             return
-        lr = limits.limit_pose(cmd.alpha, cmd.beta, cmd.d, self.limits)
-        if lr.rejected:  # cannot happen after acceptance; counted, never applied
+        lr = limits.clip_pose(cmd.alpha, cmd.beta, cmd.d, self.limits)  # limit_pose's rules
+        if lr is None:  # not finite: cannot happen after acceptance; counted, never applied
             self._rejected[int(Reject.NOT_FINITE)] += 1
             return
-        pose = lr.pose
+        a, b, d, reasons = lr
         if cmd.mode == CommandMode.FORCE:
             if self._cmd is None or self._cmd.mode != CommandMode.FORCE:
                 self._force_d = self._applied.d
-            pose = kinematics.Pose(pose.alpha, pose.beta, self._force_d)
-        self._saturated = lr.saturated
+            d = self._force_d
+        pose = kinematics.Pose(a, b, d)
+        self._saturated = bool(reasons)
         self._cmd, self._cmd_rx = cmd, t_rx
         self._target = pose
         self._applied_cmds += 1
@@ -443,9 +444,9 @@ class DeviceService:
         dt = max(0.0, now - self._t_drive)
         self._t_drive = now
         if out.mode == Mode.ACTIVE:
-            rl = limits.rate_limit_pose(self._applied, target, self.limits, dt)
-            pose = kinematics.Pose(rl.alpha, rl.beta, rl.d)  # type: ignore[arg-type]
-            if rl.saturated:
+            a, b, d, limited = limits.rate_limit_values(self._applied, target, self.limits, dt)
+            pose = kinematics.Pose(a, b, d)
+            if limited:
                 self._saturated = True
         else:
             pose = target  # the safe ramp is already bounded (≤ safe_ramp_s)
@@ -492,8 +493,9 @@ class DeviceService:
         """Acceptance rejections plus every link's decode/role/device rejections."""
         tot = list(self._rejected)
         for link in self.links:
-            for i, n in enumerate(link.stats.rejected):
-                tot[i] += n
+            for i, n in enumerate(link.rejected_counts()):
+                if n:
+                    tot[i] += n
         return tuple(tot)
 
     def state(self, now: float) -> State:

@@ -123,24 +123,32 @@ def safe_pose() -> Pose:
     return Pose(0.0, 0.0, 0.0)
 
 
-def limit_pose(alpha: float, beta: float, d: float, limits: DeviceLimits) -> LimitResult:
-    """Clip a pose to the workspace; non-finite input is rejected, never clipped.
+_NO_REASONS: tuple[LimitReason, ...] = ()
+_isfinite = math.isfinite
+_hypot = math.hypot
 
-    alpha, beta [rad], d [m]. Tilt: radial scaling to sqrt(α²+β²) ≤ tilt_max; d to [0, d_max].
-    """
+
+def clip_pose(alpha: float, beta: float, d: float,
+              limits: DeviceLimits) -> tuple[float, float, float, tuple[LimitReason, ...]] | None:
+    """:func:`limit_pose`'s rules as a plain tuple ``(α, β, d, reasons)``; None when the input
+    is rejected (not finite). The device's command path uses this one (no result object per
+    command); ``reasons`` is empty when nothing was changed."""
     try:
         a, b, dd = float(alpha), float(beta), float(d)
     except (TypeError, ValueError):
-        a = b = dd = math.nan
-    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(dd)):
-        return LimitResult(None, None, None, True, (LimitReason.NOT_FINITE,), rejected=True)
+        return None
+    if not (_isfinite(a) and _isfinite(b) and _isfinite(dd)):
+        return None
+    tilt_max = limits.tilt_max_rad
+    if _hypot(a, b) <= tilt_max and 0.0 <= dd <= limits.d_max_m:
+        return a, b, dd, _NO_REASONS  # inside the workspace: unchanged
     reasons: list[LimitReason] = []
-    tilt = math.hypot(a, b)
-    if tilt > limits.tilt_max_rad:
-        s = limits.tilt_max_rad / tilt
+    tilt = _hypot(a, b)
+    if tilt > tilt_max:
+        s = tilt_max / tilt
         a, b = a * s, b * s
         # Rounding can leave hypot a hair above the bound; shrink until it is not.
-        while math.hypot(a, b) > limits.tilt_max_rad:
+        while _hypot(a, b) > tilt_max:
             a, b = math.nextafter(a, 0.0), math.nextafter(b, 0.0)
         reasons.append(LimitReason.TILT)
     if dd < 0.0:
@@ -149,7 +157,33 @@ def limit_pose(alpha: float, beta: float, d: float, limits: DeviceLimits) -> Lim
     elif dd > limits.d_max_m:
         dd = limits.d_max_m
         reasons.append(LimitReason.D_HIGH)
-    return LimitResult(a, b, dd, bool(reasons), tuple(reasons))
+    return a, b, dd, tuple(reasons)
+
+
+def limit_pose(alpha: float, beta: float, d: float, limits: DeviceLimits) -> LimitResult:
+    """Clip a pose to the workspace; non-finite input is rejected, never clipped.
+
+    alpha, beta [rad], d [m]. Tilt: radial scaling to sqrt(α²+β²) ≤ tilt_max; d to [0, d_max].
+    """
+    r = clip_pose(alpha, beta, d, limits)
+    if r is None:
+        return LimitResult(None, None, None, True, (LimitReason.NOT_FINITE,), rejected=True)
+    a, b, dd, reasons = r
+    return LimitResult(a, b, dd, bool(reasons), reasons)
+
+
+def _rate(prev: float, target: float, step: float) -> tuple[float, bool]:
+    """:func:`rate_limit` with the step [units] given: (value, limited)."""
+    if not _isfinite(target):
+        return (prev if _isfinite(prev) else 0.0), True
+    if not _isfinite(prev):
+        return target, False
+    delta = target - prev
+    if delta > step:
+        return prev + step, True
+    if delta < -step:
+        return prev - step, True
+    return target, False
 
 
 def rate_limit(prev: float, target: float, max_rate: float, dt: float) -> RateResult:
@@ -157,17 +191,20 @@ def rate_limit(prev: float, target: float, max_rate: float, dt: float) -> RateRe
 
     A non-finite prev jumps to target (no history); a non-finite target holds prev (limited).
     """
-    if not math.isfinite(target):
-        return RateResult(prev if math.isfinite(prev) else 0.0, True)
-    if not math.isfinite(prev):
-        return RateResult(target, False)
-    step = max(0.0, max_rate) * max(0.0, dt)
-    delta = target - prev
-    if delta > step:
-        return RateResult(prev + step, True)
-    if delta < -step:
-        return RateResult(prev - step, True)
-    return RateResult(target, False)
+    value, limited = _rate(prev, target, max(0.0, max_rate) * max(0.0, dt))
+    return RateResult(value, limited)
+
+
+def rate_limit_values(prev: Sequence[float], target: Sequence[float], limits: DeviceLimits,
+                      dt: float) -> tuple[float, float, float, bool]:
+    """:func:`rate_limit_pose` as a plain tuple ``(α, β, d, limited)`` (the device's command
+    path: no result objects); prev, target: (α [rad], β [rad], d [m]), dt [s] since prev."""
+    dt = max(0.0, dt)
+    step_tilt = max(0.0, limits.max_tilt_rate_rad_s) * dt
+    a, la = _rate(prev[0], target[0], step_tilt)
+    b, lb = _rate(prev[1], target[1], step_tilt)
+    d, ld = _rate(prev[2], target[2], max(0.0, limits.max_d_rate_m_s) * dt)
+    return a, b, d, la or lb or ld
 
 
 def rate_limit_pose(prev: Pose, target: Pose, limits: DeviceLimits, dt: float) -> LimitResult:
@@ -195,6 +232,15 @@ def limit_pulses(
     itself clamped; ±inf and huge values clamp to the nearer bound. Raises ConfigError only if
     the bounds themselves are not finite with pulse_min < pulse_max.
     """
+    if type(pulse_min) is float and type(pulse_max) is float and (
+            -math.inf < pulse_min < pulse_max < math.inf):
+        # the common case, every pulse a float inside the band: nothing to change
+        ps = tuple(pulses)
+        for p in ps:
+            if not (type(p) is float and pulse_min <= p <= pulse_max):
+                break
+        else:
+            return PulseResult(ps, False, _NO_REASONS)
     if not (_finite_number(pulse_min) and _finite_number(pulse_max) and pulse_min < pulse_max):
         raise ConfigError("pulse bounds", (pulse_min, pulse_max),
                           "finite numbers with pulse_min < pulse_max")
