@@ -81,6 +81,8 @@ MAX_JITTER_SAMPLES = 1 << 20
 #: 50 µs late by default (SCHED_FIFO threads have none); prctl(PR_SET_TIMERSLACK) needs no root
 TIMER_SLACK_NS = 1
 _PR_SET_TIMERSLACK = 29
+_FSR_INVALID = int(FsrStatus.INVALID)
+_FSR_OPEN = int(FsrStatus.OPEN)
 #: every combination of the State's condition bits, indexed by
 #: saturated | force_cap_hit << 1 | feedback_stale << 2 | calibrated << 3
 _FLAG_TABLE: tuple[StateFlags, ...] = tuple(
@@ -315,11 +317,12 @@ class DeviceService:
         self._t_last_read = now
         r = self._estimate(volts, dt)
         f = r.force_n
-        self._feedback_stale = not math.isfinite(f) or bool(r.status & FsrStatus.INVALID)
+        status = int(r.status)  # plain int bit tests (IntFlag's & builds a new flag each time)
+        self._feedback_stale = not math.isfinite(f) or bool(status & _FSR_INVALID)
         self._force = f if math.isfinite(f) else 0.0
         if self.safety.mode == Mode.FAULT:
             return
-        if r.status & FsrStatus.OPEN and self._applied.d >= self._open_d:
+        if status & _FSR_OPEN and self._applied.d >= self._open_d:
             if self._open_since is None:
                 self._open_since = now
             elif now - self._open_since >= OPEN_CIRCUIT_S:
@@ -348,7 +351,8 @@ class DeviceService:
         reading = force_from_volts(v_med, self.calibration)
         est = self.estimator
         est.force_n = lowpass_step(est.force_n, reading.force_n, dt, est.tau_s)
-        est.last = reading._replace(force_n=est.force_n)
+        est.last = ForceReading(est.force_n, reading.raw_force_n, reading.resistance_ohm,
+                                reading.conductance_s, reading.status)
         return est.last
 
     def _retry(self, now: float) -> None:
@@ -493,8 +497,9 @@ class DeviceService:
         """Acceptance rejections plus every link's decode/role/device rejections."""
         tot = list(self._rejected)
         for link in self.links:
-            for i, n in enumerate(link.rejected_counts()):
-                if n:
+            counts = link.rejected_counts()
+            if any(counts):
+                for i, n in enumerate(counts):
                     tot[i] += n
         return tuple(tot)
 

@@ -499,7 +499,9 @@ def _fields(msg: object) -> tuple:
 # exactly HEADER.pack(...) + STATE_LAYOUT.pack(...)).
 _STATE_WIRE: Final = struct.Struct(HEADER.format + STATE_LAYOUT.format[1:])
 _STATE_HEAD: Final = (MAGIC, PROTOCOL_VERSION, int(MsgType.STATE), STATE_LAYOUT.size)
-_FLAGS_UNKNOWN: Final[int] = ~int(sum(StateFlags))
+#: every valid value of the flags (known bits only); a set test, no IntFlag arithmetic
+_FLAGS_VALID: Final[frozenset[int]] = frozenset(
+    v for v in range(int(sum(StateFlags)) + 1) if not v & ~int(sum(StateFlags)))
 
 
 def _encode_state_fast(m: State) -> bytes | None:
@@ -522,7 +524,7 @@ def _encode_state_fast(m: State) -> bytes | None:
         and type(m.watchdog_trips) is i and 0 <= m.watchdog_trips <= U32_MAX
         and type(m.overruns) is i and 0 <= m.overruns <= U32_MAX
         and type(m.mode) is Mode and type(m.reason) is ModeReason
-        and type(m.flags) is StateFlags and m.flags >= 0 and not m.flags & _FLAGS_UNKNOWN
+        and type(m.flags) is StateFlags and m.flags in _FLAGS_VALID
         and type(m.t_device) is f and -math.inf < m.t_device < math.inf
         and type(m.force) is f and -FORCE_MAX <= m.force <= FORCE_MAX
         and type(m.alpha) is f and -ANGLE_MAX <= m.alpha <= ANGLE_MAX
@@ -644,8 +646,7 @@ _STATE_SIZE: Final[int] = HEADER.size + STATE_LAYOUT.size
 _COMMAND_MODES: Final[dict[int, CommandMode]] = {int(m): m for m in CommandMode}
 _MODES: Final[dict[int, Mode]] = {int(m): m for m in Mode}
 _REASONS: Final[dict[int, ModeReason]] = {int(m): m for m in ModeReason}
-_STATE_FLAGS: Final[dict[int, StateFlags]] = {
-    i: StateFlags(i) for i in range(int(sum(StateFlags)) + 1)}
+_STATE_FLAGS: Final[dict[int, StateFlags]] = {v: StateFlags(v) for v in _FLAGS_VALID}
 _new = object.__new__
 
 
