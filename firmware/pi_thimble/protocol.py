@@ -482,6 +482,8 @@ _VALIDATORS = {
 
 def validate(msg: Message) -> None:
     """Raise :class:`ProtocolError` when ``msg`` is not encodable as the protocol allows."""
+    if type(msg) is Command and _command_plainly_valid(msg):  # the host's, every command
+        return
     _fields(msg)
 
 
@@ -557,8 +559,17 @@ def _encode_command_fast(m: Command) -> bytes | None:
     Same rule as :func:`_encode_state_fast`: exact types, values inside the binary32 bounds
     (NaN fails every comparison); anything else returns None and takes the validating path.
     """
+    if not _command_plainly_valid(m):
+        return None
+    return _COMMAND_WIRE.pack(
+        *_COMMAND_HEAD, m.device_id, int(m.mode), 0, m.seq, m.t_host, m.alpha, m.beta, m.d,
+        m.ttl, m.force_target)
+
+
+def _command_plainly_valid(m: Command) -> bool:
+    """Exact types and every value inside its binary32 bound (so valid for the full path)."""
     f = float
-    if not (
+    return bool(
         type(m.device_id) is int and 0 <= m.device_id <= U16_MAX
         and type(m.seq) is int and 0 <= m.seq <= U32_MAX
         and type(m.mode) is CommandMode
@@ -568,11 +579,7 @@ def _encode_command_fast(m: Command) -> bytes | None:
         and type(m.d) is f and 0.0 <= m.d <= D_MAX
         and type(m.ttl) is f and _TTL_FAST_MIN < m.ttl <= TTL_MAX
         and type(m.force_target) is f and 0.0 <= m.force_target <= FORCE_TARGET_MAX
-    ):
-        return None
-    return _COMMAND_WIRE.pack(
-        *_COMMAND_HEAD, m.device_id, int(m.mode), 0, m.seq, m.t_host, m.alpha, m.beta, m.d,
-        m.ttl, m.force_target)
+    )
 
 
 def encode(msg: Message) -> bytes:
