@@ -444,8 +444,12 @@ class DeviceService:
     def _drive(self, now: float, force_write: bool = False) -> None:
         out = self.safety.output(now)
         self._out = out
-        target = kinematics.Pose(*out.pose)
-        dt = max(0.0, now - self._t_drive)
+        target = out.pose
+        if type(target) is not kinematics.Pose:
+            target = kinematics.Pose(*target)
+        dt = now - self._t_drive
+        if not dt > 0.0:  # max(0.0, dt)
+            dt = 0.0
         self._t_drive = now
         if out.mode == Mode.ACTIVE:
             a, b, d, limited = limits.rate_limit_values(self._applied, target, self.limits, dt)

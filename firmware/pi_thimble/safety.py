@@ -61,6 +61,9 @@ class Output:
     changed: bool  #: mode or reason changed since the previous output
 
 
+_new = object.__new__
+
+
 def _lerp(a: Pose, b: Pose, w: float) -> Pose:
     return (a[0] + (b[0] - a[0]) * w, a[1] + (b[1] - a[1]) * w, a[2] + (b[2] - a[2]) * w)
 
@@ -184,7 +187,11 @@ class SafetyMachine:
         key = (self.mode, self.reason)
         changed = key != self._reported
         self._reported = key
-        return Output(self.mode, self.reason, pose, self._cap_hit, changed)
+        # Output is frozen: filled in one dict update (this runs for every command and period)
+        out = _new(Output)
+        out.__dict__.update(mode=self.mode, reason=self.reason, pose=pose,
+                            force_cap_hit=self._cap_hit, changed=changed)
+        return out  # type: ignore[no-any-return]
 
     # -- internals -------------------------------------------------------------------------
 
