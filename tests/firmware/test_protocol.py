@@ -273,6 +273,26 @@ def test_mutated_frames_decode_or_reject(msg, data):
     assert encode(got) == bytes(buf)
 
 
+def _outcome(buf: bytes | bytearray):
+    try:
+        return ("ok", decode(buf))
+    except ProtocolError as e:
+        return ("rejected", e.reason)
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.one_of(commands, states), st.data())
+def test_fast_decode_paths_agree_with_the_full_decoder(msg, data):
+    """decode(bytes) takes the one-Struct fast path for Command/State; a bytearray always takes
+    the full path. Both must give the same message or the same rejection reason, for the
+    exact frames and for frames with bytes mutated (header, reserved bytes, values)."""
+    buf = bytearray(encode(msg))
+    for _ in range(data.draw(st.integers(0, 3))):
+        i = data.draw(st.integers(0, len(buf) - 1))
+        buf[i] = data.draw(st.integers(0, 255))
+    assert _outcome(bytes(buf)) == _outcome(bytearray(buf))
+
+
 def test_pytest_fuzz_small():
     """The long fuzz script's own loops, run briefly (scripts/fuzz_protocol.py runs ≥100k)."""
     path = ROOT / "scripts" / "fuzz_protocol.py"
