@@ -17,7 +17,6 @@ import json
 import logging
 import math
 import os
-import tempfile
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -28,6 +27,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from pi_thimble.atomic import atomic_write
 from pi_thimble.errors import ConfigError, ThimbleError
 
 log = logging.getLogger(__name__)
@@ -423,33 +423,8 @@ def _fmt_for(path: Path) -> str:
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write a file so that a power cut leaves the old or the new content, never a mix:
-    temp file in the same directory, fsync, rename over, fsync the directory."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    try:
-        dfd = os.open(p.parent, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(dfd)
-    except OSError:
-        pass
-    finally:
-        os.close(dfd)
+    """Write a text file atomically (UTF-8; :func:`pi_thimble.atomic.atomic_write`)."""
+    atomic_write(path, text.encode("utf-8"))
 
 
 def save_calibration(cal: FsrCalibration, path: str | os.PathLike[str]) -> None:

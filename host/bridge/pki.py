@@ -36,7 +36,6 @@ import ipaddress
 import os
 import re
 import subprocess
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +44,7 @@ from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+from pi_thimble.atomic import atomic_write
 
 #: CN of the project CA, of the host, and the prefixes of thimble and router CNs.
 CA_CN = "pt-ca"
@@ -268,24 +268,11 @@ def _mkdir_private(path: Path) -> None:
 
 
 def write_atomic(path: Path, data: bytes, mode: int, *, force: bool = False) -> None:
-    """Write ``data`` to ``path`` with ``mode`` through a temp file + fsync + rename;
+    """Write ``data`` to ``path`` with ``mode`` (:func:`pi_thimble.atomic.atomic_write`);
     refuse to replace an existing file unless ``force``."""
     if path.exists() and not force:
         raise PkiError(f"{path} exists; not overwritten (use --force to replace it)")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        os.fchmod(fd, mode)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    atomic_write(path, data, mode)
 
 
 @dataclass(frozen=True)
