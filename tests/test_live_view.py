@@ -29,15 +29,20 @@ pytestmark = pytest.mark.skipif(
     reason="chromium and tesseract-ocr are needed (`make browser` installs them as root)")
 
 
-def _screenshot(url: str, path: Path, budget_ms: int, profile: Path) -> None:
+def _screenshot(url: str, path: Path, budget_ms: int, profile: Path) -> bool:
     """One headless Chromium screenshot. ``profile`` is kept across attempts: the viewer's
-    WebAssembly bundle (tens of MB) is then fetched and compiled once, from the cache after."""
-    subprocess.run(
-        [CHROMIUM, "--headless=new", "--no-sandbox", f"--user-data-dir={profile}",
-         "--use-angle=swiftshader",
-         "--enable-unsafe-swiftshader", "--window-size=1400,1000", "--hide-scrollbars",
-         f"--virtual-time-budget={budget_ms}", f"--screenshot={path}", url],
-        capture_output=True, timeout=180, check=False)
+    WebAssembly bundle (tens of MB) is then fetched and compiled once, from the cache after.
+    False when Chromium did not finish within its 180 s (it is killed; the caller tries again)."""
+    try:
+        subprocess.run(
+            [CHROMIUM, "--headless=new", "--no-sandbox", f"--user-data-dir={profile}",
+             "--use-angle=swiftshader",
+             "--enable-unsafe-swiftshader", "--window-size=1400,1000", "--hide-scrollbars",
+             f"--virtual-time-budget={budget_ms}", f"--screenshot={path}", url],
+            capture_output=True, timeout=180, check=False)
+    except subprocess.TimeoutExpired:
+        return False
+    return path.exists()
 
 
 def _ocr(path: Path) -> str:
@@ -60,6 +65,7 @@ WANT = ("team, object and thimbles", "finger force", "internal force", "session"
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_web_view_shows_the_session_entities(tmp_path) -> None:
     web, data = free_port(), free_port()
     proc = subprocess.Popen(
@@ -88,8 +94,13 @@ def test_web_view_shows_the_session_entities(tmp_path) -> None:
         time.sleep(5)  # the session is under way: thimbles, team and plots have data
         text = ""
         shot = tmp_path / "view.png"
+        t_shots = time.monotonic() + 360  # the attempts together (a busy machine is slow)
         for attempt in range(8):
-            _screenshot(url, shot, 20000 + 10000 * attempt, tmp_path / "chromium-profile")
+            if time.monotonic() > t_shots:
+                break
+            if not _screenshot(url, shot, 20000 + 10000 * attempt,
+                               tmp_path / "chromium-profile"):
+                continue
             text = _ocr(shot)
             low = text.lower()
             if "thimble-host" in text and all(w in low for w in WANT):
