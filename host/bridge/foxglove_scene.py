@@ -163,10 +163,10 @@ class SceneRecorder:
             ns = self._rec.time_origin_ns + int(round(t * 1e9))
             if t >= self._next_tf:
                 self._next_tf = t + self._tf_dt * 0.999
-                self._rec.write(TF_CHANNEL, t, self._scene.frame_transforms(ns))
+                self._rec.write_json(TF_CHANNEL, t, self._scene.frame_transforms(ns))
             if t >= self._next_scene:
                 self._next_scene = t + self._scene_dt * 0.999
-                self._rec.write(SCENE_CHANNEL, t, self._scene.scene_update(ns))
+                self._rec.write_json(SCENE_CHANNEL, t, self._scene.scene_update(ns))
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._rec, name)

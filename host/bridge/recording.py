@@ -74,12 +74,30 @@ class RecordingError(BridgeError):
 
 # ---------------------------------------------------------------- JSON conversion (pure)
 
+_FAST_FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
+
+
 def to_jsonable(obj: Any) -> Any:
     """Convert numpy arrays/scalars, dataclasses, enums (to their names), tuples and bytes to
     JSON types.
 
-    Non-finite floats become None (null). Dict keys become strings.
+    Non-finite floats become None (null). Dict keys become strings. The plain JSON types are
+    dispatched on their exact type first (a recorded scene is thousands of them per message;
+    subclasses such as IntEnum take the general path below).
     """
+    t = type(obj)
+    if t is float:
+        return obj if math.isfinite(obj) else None
+    if t is dict:
+        return {(k if type(k) is str else str(k)): to_jsonable(v) for k, v in obj.items()}
+    if t is list or t is tuple:
+        return [to_jsonable(v) for v in obj]
+    if t is str or t is int or t is bool:
+        return obj
+    return _to_jsonable_other(obj)
+
+
+def _to_jsonable_other(obj: Any) -> Any:
     if obj is None or isinstance(obj, bool | str):
         return obj
     if isinstance(obj, enum.Enum):  # by name: a viewer shows "ACTIVE", not 1
@@ -89,6 +107,8 @@ def to_jsonable(obj: Any) -> Any:
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, np.ndarray):
+        if obj.dtype in _FAST_FLOATS and (obj.size == 0 or math.isfinite(float(np.sum(obj)))):
+            return obj.tolist()  # every element finite (a sum of finite floats may overflow)
         if obj.dtype.kind in "fc":
             return to_jsonable(obj.astype(float).tolist())
         return obj.tolist()
@@ -136,6 +156,16 @@ def infer_schema(value: Any, title: str | None = None) -> dict[str, Any]:
 def encode_message(message: Any) -> bytes:
     """JSON bytes of a message (after `to_jsonable`)."""
     return json.dumps(to_jsonable(message), allow_nan=False, separators=(",", ":")).encode()
+
+
+def encode_json_message(message: dict[str, Any]) -> bytes:
+    """JSON bytes of a message built from plain JSON types only (dict, list, str, int, float,
+    bool, None: no numpy, no enums), encoded without the `to_jsonable` walk; a message that
+    is not (a NaN, an array) takes `encode_message`'s path, so the bytes are the same."""
+    try:
+        return json.dumps(message, allow_nan=False, separators=(",", ":")).encode()
+    except (TypeError, ValueError):
+        return encode_message(message)
 
 
 def time_to_ns(t: float) -> int:
@@ -260,9 +290,16 @@ class Recorder:
 
         Thread-safe. The first message on an undeclared channel defines its inferred schema.
         """
+        self._write_data(channel, t, encode_message(message), message)
+
+    def write_json(self, channel: str, t: float, message: dict[str, Any]) -> None:
+        """`write` for a message of plain JSON types only (`encode_json_message`): a scene of
+        hundreds of numbers per message skips the conversion walk."""
+        self._write_data(channel, t, encode_json_message(message), message)
+
+    def _write_data(self, channel: str, t: float, data: bytes, message: Any) -> None:
         _check_channel(channel)
         ns = self.time_origin_ns + time_to_ns(t)
-        data = encode_message(message)
         with self._lock:
             cid = self._register_locked(channel, None,
                                         None if isinstance(message, OperatorSample)

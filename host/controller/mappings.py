@@ -235,12 +235,42 @@ def internal_force_load_free(h_m: np.ndarray, p: np.ndarray, normals_out: np.nda
     h_m # (N, 6), p # (N, 3) [m], normals_out # (N, 3) (from the centre to each contact).
     """
     P = np.asarray(p, dtype=float)
-    c = P.mean(axis=0) if centre is None else np.asarray(centre, dtype=float)
-    f = np.asarray(h_m, dtype=float)[:, :3].reshape(-1)
-    G = fingertip_grasp_matrix(P - c)
-    f_int = f - np.linalg.pinv(G, rcond=1e-9) @ (G @ f)
     nh = np.asarray(normals_out, dtype=float)
+    F = np.asarray(h_m, dtype=float)[:, :3]
+    if centre is None:  # the fast path of the loop (the same projection, see below)
+        return float(np.sum(nh * _internal_part_about_centroid(F, P - P.mean(axis=0)))
+                     / nh.shape[0])
+    f = F.reshape(-1)
+    G = fingertip_grasp_matrix(P - np.asarray(centre, dtype=float))
+    f_int = f - np.linalg.pinv(G, rcond=1e-9) @ (G @ f)
     return float(np.sum(nh * f_int.reshape(-1, 3)) / nh.shape[0])
+
+
+def _internal_part_about_centroid(f: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """(I − G⁺G) f for contacts ρ_i about their centroid (Σ ρ_i = 0), without forming G.
+
+    G⁺G = Gᵀ(GGᵀ)⁺G, and with Σ ρ_i = 0 the 6×6 GGᵀ is block diagonal: N I for the net
+    force and A = Σ (|ρ_i|² I − ρ_i ρ_iᵀ) for the net moment. So f_int,i = f_i − F/N −
+    (A⁺ m) × ρ_i with F = Σ f_i, m = Σ ρ_i × f_i; A⁺ drops eigenvalues below 1e-18 of the
+    largest singular value squared, the cut of ``pinv(G, rcond=1e-9)`` (contacts on a line,
+    N = 2, leave the moment about that line undetermined). f, ρ # (N, 3) -> (N, 3).
+    """
+    n = f.shape[0]
+    net = f.sum(axis=0) / n
+    rx, ry, rz = rho.T
+    fx, fy, fz = f.T
+    m = np.array([ry @ fz - rz @ fy, rz @ fx - rx @ fz, rx @ fy - ry @ fx])  # Σ ρ_i × f_i
+    RR = rho.T @ rho
+    A = np.trace(RR) * np.eye(3) - RR
+    w, V = np.linalg.eigh(A)
+    cut = 1e-18 * max(float(n), float(w[-1]))
+    inv = np.where(w > cut, 1.0 / np.where(w > cut, w, 1.0), 0.0)
+    lx, ly, lz = V @ (inv * (V.T @ m))
+    out = f - net
+    out[:, 0] -= ly * rz - lz * ry  # − λ × ρ_i
+    out[:, 1] -= lz * rx - lx * rz
+    out[:, 2] -= lx * ry - ly * rx
+    return out
 
 
 @dataclass(frozen=True)

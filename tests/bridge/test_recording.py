@@ -17,6 +17,8 @@ from host.bridge.recording import (
     OPERATOR_CHANNEL,
     Recorder,
     RecordingError,
+    encode_json_message,
+    encode_message,
     read_metadata,
     read_recording,
     read_schemas,
@@ -133,3 +135,22 @@ def test_to_jsonable():
     assert to_jsonable({"a": np.float32(1.5), 2: (np.int64(3), float("inf"))}) == \
         {"a": 1.5, "2": [3, None]}
     assert to_jsonable(b"\x01\xff") == "01ff"
+    # the fast paths: exact JSON types, finite float arrays, and arrays with a NaN or of ints
+    assert to_jsonable({"m": Mode.ACTIVE, "k": [Mode.ACTIVE, True, 1, "s"]}) == \
+        {"m": "ACTIVE", "k": ["ACTIVE", True, 1, "s"]}
+    assert to_jsonable(np.array([[1.0, 2.0]], dtype=np.float32)) == [[1.0, 2.0]]
+    assert to_jsonable(np.array([1.0, np.nan, -np.inf])) == [1.0, None, None]
+    assert to_jsonable(np.array([1e308, 1e308])) == [1e308, 1e308]  # the sum overflows
+    assert to_jsonable(np.arange(3)) == [0, 1, 2]
+
+
+def test_json_message_bytes_equal_the_converted_ones():
+    """A message of plain JSON types is encoded without the conversion walk, to the same
+    bytes; one with a NaN or an array falls back to the walk (enums are the caller's to
+    avoid: an IntEnum is an int to json)."""
+    scene = {"transforms": [{"timestamp": {"sec": 1, "nsec": 5}, "child_frame_id": f"b{i}",
+                             "translation": {"x": 0.1 * i, "y": -2.0, "z": 1e-9}}
+                            for i in range(5)], "ok": True, "none": None}
+    assert encode_json_message(scene) == encode_message(scene)
+    for odd in ({"x": float("nan")}, {"x": np.zeros(2)}):
+        assert encode_json_message(odd) == encode_message(odd)

@@ -185,3 +185,19 @@ def test_duality_of_30_and_32():
     cmd = mp.forward_mapping(P, np.array([[0.01, 0, 0], [-0.01, 0, 0]]), pr)
     power = np.sum(cmd.v_r_d * h_r)
     assert math.isclose(power, cmd.s_d * cmd.dr_vo * n * mp.internal_force(h_r, nh))
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 6, 8])
+def test_load_free_sigma_fast_path_equals_the_grasp_matrix_projection(n):
+    """The loop's σ (about the centroid, without forming G) is (I − G⁺G) f along the normals,
+    for contacts in general position and on a line (N = 2 always is)."""
+    rng = np.random.default_rng(n)
+    for k in range(100):
+        p = rng.normal(scale=0.1, size=(n, 3))
+        if n == 2 or k % 3 == 0:
+            p = np.outer(rng.normal(size=n), rng.normal(size=3)) * 0.1
+        h = rng.normal(scale=5.0, size=(n, 6))
+        nh = rng.normal(size=(n, 3))
+        centre = p.mean(axis=0)
+        general = mp.internal_force_load_free(h, p, nh, centre=centre)  # the pinv(G) path
+        assert mp.internal_force_load_free(h, p, nh) == pytest.approx(general, abs=1e-9)
