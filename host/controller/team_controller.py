@@ -199,6 +199,32 @@ class _Lazy(NamedTuple):
     gains: Gains
 
 
+class _Dyn(NamedTuple):
+    """Step 1 of :meth:`TeamController.step`: the task-space dynamics."""
+
+    Jt: np.ndarray  # Jᵀ (N, 7, 6)
+    X: np.ndarray  # M_q⁻¹ Jᵀ (N, 7, 6)
+    A: np.ndarray  # Λ_i⁻¹ = J M_q⁻¹ Jᵀ + λI (N, 6, 6)
+    y: np.ndarray  # b + τ_ns (N, 7)
+    dqn: np.ndarray  # q − q_ns (N, 7)
+
+
+class _Sub(NamedTuple):
+    """Step 2 of :meth:`TeamController.step`: the subtask state."""
+
+    r: np.ndarray  # r_i (N, 3)
+    cq: tuple[float, float, float, float]  # q_c as floats
+    q_c: np.ndarray  # (4,)
+    p_c: np.ndarray  # (3,)
+    p_r: np.ndarray  # (N−1, 3)
+    Sp: np.ndarray  # S(r_k,k+1) (N−1, 3, 3)
+    G: np.ndarray  # Λ_i [W_i | [−S(ṙ_i); 0] | v_i | a_i] (N, 6, 11)
+    Mc: np.ndarray  # M_c (6, 6)
+    Mci: np.ndarray  # M_c⁻¹ (6, 6)
+    v_c: np.ndarray  # J_c v (6,)
+    v_r: np.ndarray  # J_r v (N−1, 6)
+
+
 class ControlOutput:
     """Everything one control step computed (world frame, SI).
 
@@ -671,15 +697,26 @@ class TeamController:
         s = self._s
         if s is None:
             raise NotLatchedError("TeamController.step: call latch(obs) first")
-        g = self.gains
-        n = self.n
-        J, dq, v = obs.J, obs.dq, obs.v
-        Jt = J.transpose(0, 2, 1)
-        centripetal = g.centripetal or g.subtask_coriolis
+        dyn = self._task_dynamics(obs, s)
+        sub = self._subtask_state(obs, dyn)
+        d, dq_r = self._laws(ref, sub)
+        z = self._team_wrench(ref, obs, dyn, sub)
+        tau = self._torques(obs, dyn, z)
+        Ee = self._VE_e.copy()
+        lazy = tuple.__new__(_Lazy, (sub.r, sub.G, sub.Mci, sub.Sp, obs.h_m.copy(), dyn.A,
+                                     obs.v.copy(), d, dq_r, obs.quat.copy(), z.copy(), dyn.X,
+                                     dyn.y, dyn.dqn, self.gains))
+        return ControlOutput(tau, sub.p_c, sub.q_c, sub.v_c, sub.p_r, sub.v_r, Ee[0], Ee[1:],
+                             sub.Mc, sub.r, lazy)
 
-        # 1. task-space dynamics: Λ_i⁻¹ = J M_q⁻¹ Jᵀ + λI, and the task acceleration
-        # a = J M_q⁻¹ (b − y) − J̇ q̇ with y = b + τ_ns: the posture torque goes through the
-        # null space, τ = Jᵀh + N y = Jᵀ z + y with z = h − Λ J M⁻¹ y (z = Λ a + …)
+    def _task_dynamics(self, obs: TeamObservation, s: _State) -> _Dyn:
+        """Step 1, task-space dynamics: Λ_i⁻¹ = J M_q⁻¹ Jᵀ + λI, and the task acceleration
+        a = J M_q⁻¹ (b − y) − J̇ q̇ (into the a_i column of the right-hand sides) with
+        y = b + τ_ns: the posture torque goes through the null space, τ = Jᵀh + N y = Jᵀ z + y
+        with z = h − Λ J M⁻¹ y (z = Λ a + …)."""
+        g = self.gains
+        J, dq = obs.J, obs.dq
+        Jt = J.transpose(0, 2, 1)
         X = _solve(obs.Mq, Jt)  # M_q⁻¹ Jᵀ (N, 7, 6)
         A = J @ X  # J M_q⁻¹ Jᵀ   (N, 6, 6)
         if g.inertia_damping:
@@ -695,10 +732,15 @@ class TeamController:
             a -= ((J - s.J_prev) @ dq[:, :, None]) * (1.0 / (obs.t - s.t_prev))
         s.J_prev = J.copy()
         s.t_prev = obs.t
+        return _Dyn(Jt, X, A, y, dqn)
 
-        # 2. subtask state: f_c (10), f_r (13), W, M_c, v_c = J_c v, v_r = J_r v (14)
-        qe = obs.quat
-        self._qin_q[...] = qe
+    def _subtask_state(self, obs: TeamObservation, dyn: _Dyn) -> _Sub:
+        """Step 2, the subtask state: f_c (10), f_r (13), W, M_c, v_c = J_c v, v_r = J_r v
+        (14), and Λ_i applied to every right-hand side at once (G)."""
+        g = self.gains
+        n = self.n
+        v = obs.v
+        self._qin_q[...] = obs.quat
         self._qin_p[...] = obs.p
         np.multiply(self._q_col, self._q_row, out=self._qin_qq)  # q_i ⊗ q_i
         np.matmul(self._qin, self._Tq, out=self._pose)
@@ -706,21 +748,21 @@ class TeamController:
         u = self._u  # u_i = q_i ⋆ c_i
         Q0, Q1, Q2, Q3 = (np.copysign(self._w, u @ self._u0) @ u).tolist()  # Σ w_i s_i u_i
         nq = 1.0 / math.sqrt(Q0 * Q0 + Q1 * Q1 + Q2 * Q2 + Q3 * Q3)  # (hemisphere, §5.5)
-        c0, c1, c2, c3 = Q0 * nq, Q1 * nq, Q2 * nq, Q3 * nq
-        q_c = np.array([c0, c1, c2, c3])
+        cq = (Q0 * nq, Q1 * nq, Q2 * nq, Q3 * nq)
+        q_c = np.array(cq)
         p_c = self._ones @ self._pc_terms  # Σ P_i (p_i − r_i)
         p_r = self._pe - obs.p[1:]  # p_k − p_k+1 − R(u_k) ᵒr_k,k+1
 
         self._Sm[...] = self._nS  # −S(r_i), the off-diagonal block of W_i
         Sp = self._Sm1 - self._Sm0  # S(r_k,k+1) with r_k,k+1 = r_k − r_k+1 (so J_r W = 0)
         w = v[:, 3:, None]  # ω_i   (N, 3, 1)
-        if centripetal:
+        if g.centripetal or g.subtask_coriolis:
             # −S(ṙ_i) = ω_i r_iᵀ − r_i ω_iᵀ (ṙ_i = ω_i × r_i): Λ_i [−S(ṙ_i) ω_c; 0] is the
             # M Ẇ v_c term (Ẇ_i v_c = [ω_c × ṙ_i; 0])
             np.multiply(w, self._r_row, out=self._wr)
             np.subtract(self._wr, self._wrT, out=self._Bdr)
         self._Bv[...] = v
-        G = _solve(A, self._B)  # Λ_i [W_i | [−S(ṙ_i); 0] | v_i | a_i]   (N, 6, 11)
+        G = _solve(dyn.A, self._B)  # Λ_i [W_i | [−S(ṙ_i); 0] | v_i | a_i]   (N, 6, 11)
         McB = self._BWt @ G.reshape(6 * n, 11)  # Σ W_iᵀ (·): [M_c | … | Σ WᵀΛv | …]   (6, 11)
         Mc = McB[:, :6]
         Mci = _inv(Mc)
@@ -728,17 +770,23 @@ class TeamController:
         np.matmul(Sp, w[:-1], out=self._jr_lin)
         v_r = v[:-1] - v[1:]
         v_r += self._jr  # + [S(r_k,k+1) ω_k; 0]
+        return _Sub(r, cq, q_c, p_c, p_r, Sp, G, Mc, Mci, v_c, v_r)
 
-        # 3. laws (20)-(21), (24)-(25), restoring signs; row 0 cooperative, rows 1.. pairs.
-        # World-frame errors: Δq_c = q_c ⋆ q_c^d*, and R_k+1 ∘ Δq_r,k = q_k ⋆ q_r,k^d* ⋆ q_k+1*
-        # (Δq_r,k = q_r,k ⋆ q_r,k^d* in {c_k+1}, rotated to {w}); only 2ΔηΔε and ‖Δε‖ are
-        # used, which do not depend on the quaternions' signs
+    def _laws(self, ref: SubtaskReference, sub: _Sub
+              ) -> tuple[tuple[float, float, float, float], np.ndarray]:
+        """Step 3, the laws (20)-(21), (24)-(25) with restoring signs, into −D e_v − h^K for
+        all subtasks (row 0 cooperative, rows 1.. pairs). World-frame errors:
+        Δq_c = q_c ⋆ q_c^d*, and R_k+1 ∘ Δq_r,k = q_k ⋆ q_r,k^d* ⋆ q_k+1* (Δq_r,k =
+        q_r,k ⋆ q_r,k^d* in {c_k+1}, rotated to {w}); only 2ΔηΔε and ‖Δε‖ are used, which do
+        not depend on the quaternions' signs. Returns Δq_c and [2Δη, Δε] of Δq_r."""
+        n = self.n
         V0, V1 = self._VE_v
-        np.subtract(v_c, ref.v_c_d, out=V0)
-        np.subtract(v_r, ref.v_r_d, out=V1)
+        np.subtract(sub.v_c, ref.v_c_d, out=V0)
+        np.subtract(sub.v_r, ref.v_r_d, out=V1)
         E0, E1 = self._VE_p
-        np.subtract(p_c, ref.p_c_d, out=E0)
-        np.subtract(p_r, ref.p_r_d, out=E1)
+        np.subtract(sub.p_c, ref.p_c_d, out=E0)
+        np.subtract(sub.p_r, ref.p_r_d, out=E1)
+        c0, c1, c2, c3 = sub.cq
         qcd = ref.q_c_d
         b0, b1, b2, b3 = (qcd.tolist() if type(qcd) is np.ndarray
                           else np.asarray(qcd, dtype=float).tolist())
@@ -752,28 +800,36 @@ class TeamController:
         np.multiply(dq_r[:, :1], dq_r[:, 1:], out=self._VE_rr)  # 2ΔηΔε   (dq_r: [2Δη, Δε])
         np.multiply(self._nDK, self._VE, out=self._DK)
         np.add(self._DK_v, self._DK_e, out=self._H)  # −D e_v − h^K for all subtasks   (N, 6)
+        return (d0, d1, d2, d3), dq_r
 
-        # 4. team wrench h = μ + c_s + J_cᵀ h_c^cmd + J_rᵀ h_r^cmd (J_cᵀ = M W M_c⁻¹), with
-        # h_c^cmd = M_c v̇_c^d + H_0 and c_s the subtask velocity terms: M Ẇ v_c, and with
-        # ``subtask_coriolis`` −J_cᵀ Ẇᵀ M x and −M J_r^#M J̇_r x (x = v − W v_c = J_r^#M v_r).
-        # z = Λ a + Λ W M_c⁻¹ h_c^cmd + Λ [ω_c × ṙ; 0] + J_rᵀ h_r^cmd = G x + J_rᵀ h_r^cmd.
+    def _team_wrench(self, ref: SubtaskReference, obs: TeamObservation, dyn: _Dyn,
+                     sub: _Sub) -> np.ndarray:
+        """Step 4, the team wrench h = μ + c_s + J_cᵀ h_c^cmd + J_rᵀ h_r^cmd (J_cᵀ =
+        M W M_c⁻¹), with h_c^cmd = M_c v̇_c^d + H_0 and c_s the subtask velocity terms: M Ẇ v_c,
+        and with ``subtask_coriolis`` −J_cᵀ Ẇᵀ M x and −M J_r^#M J̇_r x (x = v − W v_c =
+        J_r^#M v_r). Returns z = Λ a + Λ W M_c⁻¹ h_c^cmd + Λ [ω_c × ṙ; 0] + J_rᵀ h_r^cmd =
+        G x + J_rᵀ h_r^cmd (N, 6), a buffer of the workspace."""
+        g = self.gains
         x = self._x
-        np.matmul(Mci, self._H0, out=self._x6)
+        np.matmul(sub.Mci, self._H0, out=self._x6)
         self._x6 += ref.dv_c_d  # M_c⁻¹ h_c^cmd = v̇_c^d + M_c⁻¹ H_0
-        if centripetal:
-            self._xw[...] = v_c[3:]
+        if g.centripetal or g.subtask_coriolis:
+            self._xw[...] = sub.v_c[3:]
         z = self._zb
-        np.matmul(G, x, out=z)
+        np.matmul(sub.G, x, out=z)
         if g.subtask_coriolis:
-            self._coriolis(v, v_c, G, A, Mci, x, z)
+            self._coriolis(obs.v, sub.v_c, sub.G, dyn.A, sub.Mci, x, z)
         hr = self._Hr  # J_rᵀ h_r: robot k gets A_kᵀ h_r,k − h_r,k−1, A_kᵀ[f; t] = [f; t − S f]
         self._z_top += hr
-        np.matmul(Sp, self._Hr_f, out=self._t3)
+        np.matmul(sub.Sp, self._Hr_f, out=self._t3)
         self._z_top_t -= self._t3_0
         self._z_bot -= hr
+        return z
 
-        # 5. torques τ = Jᵀ h + N (b + τ_ns) = Jᵀ z + y,  N y = y − Jᵀ Λ J M_q⁻¹ y
-        tau = (Jt @ self._z3)[:, :, 0] + y
+    def _torques(self, obs: TeamObservation, dyn: _Dyn, z: np.ndarray) -> np.ndarray:
+        """Step 5, the torques τ = Jᵀ h + N (b + τ_ns) = Jᵀ z + y, N y = y − Jᵀ Λ J M_q⁻¹ y,
+        plus the identified joint friction; raises ControllerError if they are not finite."""
+        tau = (dyn.Jt @ self._z3)[:, :, 0] + dyn.y
         if self.friction is not None:
             tau = tau + self.friction.torque(obs.dq)
         zt = self._zt
@@ -782,10 +838,7 @@ class TeamController:
         if not math.isfinite(tau.reshape(-1) @ zt):  # 0·τ is NaN iff some τ is not finite
             raise ControllerError("TeamController.step: joint torques are not finite "
                                   "(check the observation: J, M_q, bias)")
-        Ee = self._VE_e.copy()
-        lazy = tuple.__new__(_Lazy, (r, G, Mci, Sp, obs.h_m.copy(), A, v.copy(),
-                                     (d0, d1, d2, d3), dq_r, qe.copy(), z.copy(), X, y, dqn, g))
-        return ControlOutput(tau, p_c, q_c, v_c, p_r, v_r, Ee[0], Ee[1:], Mc, r, lazy)
+        return tau
 
     def _coriolis(self, v: np.ndarray, v_c: np.ndarray, G: np.ndarray, A: np.ndarray,
                   Mci: np.ndarray, x: np.ndarray, z: np.ndarray) -> None:
