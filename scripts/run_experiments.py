@@ -154,7 +154,9 @@ def robustness_variants() -> list[tuple[str, str, int, dict]]:
               {"arm": ArmParams(frictionloss=0.05), "friction_identified": 0.0}))
     for m in (0.25, 2.0):
         v.append(("object mass", f"{m} kg, N = 2", 2, {"object_mass": m}))
-    v.append(("object mass", "4.0 kg, N = 4", 4, {"object_mass": 4.0}))
+    # 30 N / N per pad carries 30 μ N: a 4 kg object needs more, as a lab would set it
+    v.append(("object mass", "4.0 kg, N = 4, 15 N per pad", 4,
+              {"object_mass": 4.0, "squeeze": 15.0}))
     for n in (2, 4):
         v.append(("pad friction", f"μ = 0.5, N = {n}", n,
                   {"arm": ArmParams(friction=(0.5, 0.0015, 0.0002))}))
@@ -417,8 +419,9 @@ def _robustness_tables(rob: list) -> list[str]:
 
 def _heavy_table(heavy: dict) -> list[str]:
     L = ["## Heavy objects in (iii)\n",
-         "The object's mass raised until the grasp fails (seed 0, the 15 N squeeze and μ = 1 "
-         "unchanged: friction can carry at most 2 μ F = 30 N at N = 2). The drop verdict uses "
+         "The object's mass raised until the grasp fails (seed 0, the default squeeze of "
+         "30 N / N per pad and μ = 1 unchanged: friction can carry at most N μ F = 30 N). "
+         "The drop verdict uses "
          "MuJoCo's contact forces taken after each constraint solve; it must be monotone in "
          "the mass.\n",
          "| N | mass [kg] | dropped | slip max [m] | smallest pad force held [N] | "

@@ -1,5 +1,9 @@
 """The paper's experiments (i)–(iii) (Sec. IV; docs/experiments.md) on the simulated LWR team.
 
+The object is a 0.2 m box for N ≤ 4 and an upright cylinder of 0.2 m diameter for N ≥ 5
+(``object_shape``): a box has four faces, and six or eight pads on a circle meet it obliquely
+or at its edges, where neighbouring pads slide into each other.
+
 Every experiment runs the paper's controller (``host.controller.team_controller``, the gains
 of Sec. IV-A) at 1 kHz over :class:`sim.team.mujoco_team.MujocoTeam`, with the wrist-sensor
 noise on by default (``FT_NOISE``) and the object unknown to the controller (M_c is the team's
@@ -17,8 +21,9 @@ Phases (t = sim time; t = 0 is the start of the paper's window):
      v_r,k^d = s (n̂_k − n̂_{k+1})) until a pad feels contact
      (:class:`host.controller.grasp.SqueezeSensing`: tared, filtered, held);
   3. squeeze: the relative set point is ramped to the pure squeeze of
-     :func:`host.controller.grasp.squeeze_set_point` (every pad pressed with F = ``squeeze``
-     along its normal, the moment preload for N ≥ 3); settle — the grasp is made, and from
+     :func:`host.controller.grasp.squeeze_set_point` (every pad pressed with
+     F = ``squeeze_per_pad``, 30 N / N by default, along its normal, the moment preload for
+     N ≥ 3); settle — the grasp is made, and from
      here on every control period is recorded (the whole run);
   4. prelude (outside the paper's window): a minimum-jerk cooperative move to the profile's
      start (lift by ``lift`` and, for (i), −A_y along y so that the y stroke is centred on the
@@ -30,11 +35,13 @@ Phases (t = sim time; t = 0 is the start of the paper's window):
 
 (iii): relative approach and hold.
   1. latch at the home pose, the pads ``gap_iii`` = 5 cm from the object; tare;
-  2. approach: v_r,k^d = 0.05 (n̂_k − n̂_{k+1}) m/s (each end effector at 0.05 m/s along its
-     normal: ±0.05 m/s in y for N = 2) until the filtered squeeze reaches 30 N (the impact);
+  2. approach: each end effector at 0.05 m/s along its normal (±0.05 m/s in y for N = 2;
+     the pairs' v_r,k^d and the centroid's v_c^d = Σ P_i v_i), a pad that feels contact
+     waiting for the others; once every pad touches, all approach until the largest filtered
+     squeeze reaches the impact force (``impact_force_iii``: 2 F, the paper's 30 N at N = 2);
   3. hold: a fixed relative set point p_r,k^d = p_r,k(impact) + (F/k_r) Σ_{i≤k} n̂_i
-     (F = ``squeeze``, with the same moment preload as above), v_r^d = 0; the "energy stored
-     in the virtual stiffness" holds the grasp;
+     (F = ``squeeze_per_pad``, with the same moment preload as above), v_r^d = 0; the
+     "energy stored in the virtual stiffness" holds the grasp;
   4. manipulation: the cooperative subtask lifts the object (v_c,z^d = 0.07 sin(2π t / 8) for
      4 s, then holds), the load compensation following the load, so that the relative error
      measures the decoupling.
@@ -109,6 +116,8 @@ TARGET_TOL_M, TARGET_TOL_RAD = 0.02, 0.05
 #: A pad carrying less than this normal force [N] while the object is held off its support
 #: has lost contact (the drop rule's threshold).
 PAD_MIN_FORCE = 0.5
+#: The held squeeze of all pads together by default [N] (ExperimentConfig.squeeze_per_pad).
+TOTAL_SQUEEZE = 30.0
 #: The pads' mean normal force while held is within this share of the squeeze set point, and
 #: every pad carries at least PAD_SHARE_MIN of the mean.
 SQUEEZE_TOL, PAD_SHARE_MIN = 0.25, 1.0 / 3.0
@@ -165,9 +174,16 @@ class ExperimentConfig:
     #: joint friction compensation: the share of the arm's true Coulomb and viscous friction
     #: the controller's identified model has (0: off; see host.controller.friction)
     friction_identified: float = 0.8
-    squeeze: float = 15.0  # held squeeze per pad [N]
+    #: "box", "cylinder", or None: the scene's default (box for N ≤ 4, cylinder for N ≥ 5;
+    #: ``sim.team.scene.SceneConfig.shape``)
+    object_shape: str | None = None
+    #: held squeeze per pad [N]; None: the two-arm grasp's 30 N in all shared by the N pads,
+    #: 30/N (15 N at N = 2 as in the paper; see ``squeeze_per_pad``)
+    squeeze: float | None = None
     squeeze_ramp: float = 0.3  # time to ramp the squeeze set point [s]
-    impact_force: float = 30.0  # (iii): squeeze that ends the approach [N]
+    #: (iii): squeeze that ends the approach [N]; None: twice the held squeeze (the paper's
+    #: 30 N for 15 N at N = 2)
+    impact_force: float | None = None
     lift: float = 0.05  # prelude lift [m]
     prelude: float = 2.5  # prelude move duration [s]
     settle: float = 1.5  # pause after the grasp and after the prelude [s]
@@ -179,6 +195,22 @@ class ExperimentConfig:
             raise ExperimentError(f"n_robots={self.n_robots}: allowed 2..8")
         if self.duration is not None and not self.duration > 0:
             raise ExperimentError(f"duration={self.duration}: allowed > 0 s")
+
+    @property
+    def squeeze_per_pad(self) -> float:
+        """The held squeeze per pad [N]: ``squeeze``, or TOTAL_SQUEEZE / N. Shared this way the
+        grip's margin against the object's weight stays the two-arm grasp's (N μ F = 30 μ N),
+        and so does the squeeze's effect on turning the team: measured in (ii), the lag of a
+        turn grows with N F (at N = 8, 15 N per pad turns the team at half the commanded rate;
+        3.75 N meets the paper's goals), which a rigid grasp would not show (pad rolling
+        friction 0.05 m instead of 2e-4 m removes it); see docs/experiments.md."""
+        return TOTAL_SQUEEZE / self.n_robots if self.squeeze is None else float(self.squeeze)
+
+    @property
+    def impact_force_iii(self) -> float:
+        """(iii): the squeeze that ends the approach [N]."""
+        return 2.0 * self.squeeze_per_pad if self.impact_force is None else float(
+            self.impact_force)
 
     @property
     def measured_duration(self) -> float:
@@ -252,7 +284,8 @@ class _Run:
                  progress: Callable[[float], None] | None, total_time: float) -> None:
         self.cfg = cfg
         scene = build_scene(SceneConfig(n_robots=cfg.n_robots, object_mass=cfg.object_mass,
-                                        timestep=cfg.timestep, gap=gap, arm=cfg.arm))
+                                        timestep=cfg.timestep, gap=gap, arm=cfg.arm,
+                                        object_shape=cfg.object_shape))
         noise = cfg.ft_noise if cfg.noise else SensorNoise.off()
         self.team = MujocoTeam(scene, control_dt=1e-3, noise=noise, seed=cfg.seed)
         self.dt = self.team.dt
@@ -444,7 +477,7 @@ def _establish_grasp(run: _Run) -> None:
             raise ExperimentError(f"grasp: no contact within {t_max:.1f} s of closing "
                                   f"(threshold {run.sense.threshold:.2f} N)")
     run.contact_true = bool(np.any(run.team.pad_contact_forces() > 0))  # evaluation only
-    _set_squeeze(run, cfg.squeeze, cfg.squeeze_ramp)
+    _set_squeeze(run, cfg.squeeze_per_pad, cfg.squeeze_ramp)
     t1 = run.obs.t
     while run.obs.t - t1 < cfg.settle:
         run.tick()
@@ -568,7 +601,8 @@ def run_experiment(cfg: ExperimentConfig, out_dir: Path | str | None = None,
     res["contact_detected_on_touch"] = run.contact_true
     res["contact_threshold_n"] = run.sense.threshold
     res["ft_tare_force_n"] = np.linalg.norm(run.h_bias[:, :3], axis=1).tolist()  # per arm
-    res["squeeze_set_n"] = cfg.squeeze
+    res["squeeze_set_n"] = cfg.squeeze_per_pad
+    res["object_shape"] = run.team.scene.config.shape
     res.update(
         experiment=cfg.name, n_robots=cfg.n_robots, seed=cfg.seed, noise=cfg.noise,
         object_mass=cfg.object_mass, measured_duration_s=cfg.measured_duration,
@@ -595,25 +629,42 @@ def _run_iii(run: _Run) -> None:
     cfg = run.cfg
     m = cfg.n_robots - 1
     vr = np.zeros((m, 6))
-    vr[:, :3] = 0.05 * closing_pattern(run.n_hat)
     _tare(run)
     t0 = run.obs.t
     run.t_window0 = t0
     contact = False
+    # every pad approaches until it feels contact and then waits for the others; once all
+    # touch, all approach together until the impact (with two pads this is the paper's
+    # approach; with more, the first impact does not end the approach of pads still in the
+    # air, which would leave them unloaded)
+    touched = np.zeros(cfg.n_robots, dtype=bool)
+    grasp = run.ctl.grasp
+    P = grasp.weights[:, None, None] * np.eye(3) if grasp.P is None else grasp.P  # (N, 3, 3)
     t_max = 3.0 * cfg.gap_iii / 0.05 + 1.0
     while True:
-        run.tick(v_r_d=vr)
+        moving = np.ones_like(touched) if touched.all() else ~touched
+        # pad velocities 0.05 n̂_i (0 while waiting) as subtask velocities: the pairs' v_r^d
+        # and the centroid's v_c^d = Σ P_i v_i, so that a pad that waits stays where it is
+        v_pad = 0.05 * run.n_hat * moving[:, None]  # (N, 3)
+        vr[:, :3] = closing_pattern(v_pad)
+        vc = np.zeros(6)
+        vc[:3] = np.einsum("nij,nj->i", P, v_pad)
+        run.tick(v_c_d=vc, v_r_d=vr)
         if not contact and np.any(run.sense.contact):
             contact = True
             run.contact_true = bool(np.any(run.team.pad_contact_forces() > 0))
         run.record(-1 if not contact else 0, False)
-        if np.max(run.sensed) >= cfg.impact_force:
+        touched |= run.sense.contact
+        if touched.all() and np.max(run.sensed) >= cfg.impact_force_iii:
             break
         if run.obs.t - t0 > t_max:
-            raise ExperimentError(f"(iii): no {cfg.impact_force} N impact within {t_max:.1f} s")
+            raise ExperimentError(f"(iii): no {cfg.impact_force_iii:g} N impact within "
+                                  f"{t_max:.1f} s "
+                                  f"(pads without contact: {np.flatnonzero(~touched).tolist()})")
     # fixed set point: the contact distance minus the squeeze depth, v_r^d = 0
+    run.integ.command(v_c_d=np.zeros(6))
     ref = run.integ.reference
-    ref.p_r_d, ref.q_r_d = _squeeze_set_point(run, cfg.squeeze)
+    ref.p_r_d, ref.q_r_d = _squeeze_set_point(run, cfg.squeeze_per_pad)
     run.integ.command(v_r_d=np.zeros((m, 6)))
     run.hold_state()
     if run.load is not None:

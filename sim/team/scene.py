@@ -3,8 +3,9 @@
 Layout (world frame, z up): arm i's base stands on the floor at
 ``centre + radius·(cos θ_i, sin θ_i, 0)`` with θ_i = π/2 + 2π i / N (so for N = 2 the arms face
 each other along y, as in the paper's experiment (iii)), its base x axis pointing at the centre.
-The object (a box by default, or an upright cylinder) rests on a table at the centre. Only the
-pads, the object, the table and the floor collide: pads touch the object (and each other),
+The object (a box for up to four arms, an upright cylinder for more, or as configured) rests
+on a table at the centre. Only the pads, the object, the table and the floor collide: pads
+touch the object (and each other),
 the object touches the table and the floor, the links touch nothing.
 
 The initial configuration of each arm puts its pad tip on the horizontal ray from the object's
@@ -34,7 +35,10 @@ class SceneConfig:
 
     n_robots: int = 2  # number of arms, 2..8
     radius: float = 0.73  # arm base distance from the centre [m]
-    object_shape: str = "box"  # "box" or "cylinder" (upright)
+    #: "box", "cylinder" (upright), or None: the box for N ≤ 4 and the cylinder of the same
+    #: diameter for N ≥ 5 (six or eight pads on a circle meet a box's four faces obliquely or
+    #: at its edges, where neighbouring pads slide into each other); see ``shape``
+    object_shape: str | None = None
     object_size: tuple[float, float, float] = (0.2, 0.2, 0.2)  # box full sizes / cyl (d, d, h) [m]
     object_mass: float = 0.5  # [kg]
     object_friction: tuple[float, float, float] = (1.0, 0.02, 0.001)  # sliding, torsional, rolling
@@ -47,8 +51,9 @@ class SceneConfig:
     def __post_init__(self) -> None:
         if not N_MIN <= self.n_robots <= N_MAX:
             raise SceneError(f"n_robots={self.n_robots}: allowed {N_MIN}..{N_MAX}")
-        if self.object_shape not in ("box", "cylinder"):
-            raise SceneError(f"object_shape={self.object_shape!r}: allowed 'box' or 'cylinder'")
+        if self.object_shape not in (None, "box", "cylinder"):
+            raise SceneError(f"object_shape={self.object_shape!r}: allowed 'box', 'cylinder' "
+                             "or None (box for N <= 4, cylinder for N >= 5)")
         if self.object_mass <= 0 or min(self.object_size) <= 0:
             raise SceneError(
                 f"object_mass={self.object_mass}, object_size={self.object_size}: must be > 0"
@@ -63,9 +68,16 @@ class SceneConfig:
         n = self.n_robots
         return math.pi / 2 + 2 * math.pi * np.arange(n) / n
 
+    @property
+    def shape(self) -> str:
+        """The object's shape: ``object_shape``, or box for N ≤ 4 and cylinder for N ≥ 5."""
+        if self.object_shape is not None:
+            return self.object_shape
+        return "box" if self.n_robots <= 4 else "cylinder"
+
     def surface_distance(self, theta: float) -> float:
         """Distance [m] from the object's vertical axis to its side along direction θ."""
-        if self.object_shape == "cylinder":
+        if self.shape == "cylinder":
             return 0.5 * self.object_size[0]
         hx, hy = 0.5 * self.object_size[0], 0.5 * self.object_size[1]
         c, s = abs(math.cos(theta)), abs(math.sin(theta))
@@ -109,7 +121,7 @@ def scene_xml(cfg: SceneConfig) -> str:
         sens.append(sensor_xml(pre))
     sx, sy, sz = cfg.object_size
     fr = " ".join(f"{f:g}" for f in cfg.object_friction)
-    if cfg.object_shape == "box":
+    if cfg.shape == "box":
         ogeom = f'type="box" size="{sx / 2} {sy / 2} {sz / 2}"'
     else:
         ogeom = f'type="cylinder" size="{sx / 2} {sz / 2}"'

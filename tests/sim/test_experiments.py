@@ -123,7 +123,7 @@ def test_grasp_squeeze_is_even_for_four_arms() -> None:
     try:
         runner._establish_grasp(run)
         sq = run.squeeze()
-        assert np.all(np.abs(sq - cfg.squeeze) < 1.5), sq  # every pad near 15 N
+        assert np.all(np.abs(sq - cfg.squeeze_per_pad) < 1.5), sq  # every pad near 7.5 N
         assert abs(run.out.e_c[5]) < 3e-3  # the squeeze does not yaw the team [rad]
     finally:
         run.close()

@@ -69,3 +69,11 @@ def test_only_pads_object_table_collide() -> None:
 def test_bad_config_is_refused(field: str, value: object) -> None:
     with pytest.raises(SceneError, match=field):
         SceneConfig(**{field: value})
+
+
+def test_default_object_is_a_box_up_to_four_arms_and_a_cylinder_beyond() -> None:
+    assert [SceneConfig(n_robots=n).shape for n in (2, 4, 5, 8)] == \
+        ["box", "box", "cylinder", "cylinder"]
+    assert SceneConfig(n_robots=8, object_shape="box").shape == "box"
+    # a cylinder's surface is at its radius in every direction
+    assert SceneConfig(n_robots=6).surface_distance(0.3) == pytest.approx(0.1)
