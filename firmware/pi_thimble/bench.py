@@ -40,6 +40,9 @@ from typing import TYPE_CHECKING, Any, Literal
 from pi_thimble.net import free_port
 
 if TYPE_CHECKING:
+    from pi_thimble.config import Config
+    from pi_thimble.device import DeviceService, LoopStats
+    from pi_thimble.hardware import Hardware
     from pi_thimble.links.base import Link
 
 
@@ -56,11 +59,34 @@ def run_bench(config_path: str | None = None,
               seconds: float = 10.0, rate_hz: float = 100.0,
               realtime_priority: int | None = None) -> dict[str, Any]:
     """Run the loop for ``seconds`` with a command peer; return the figures."""
-    from pi_thimble import config as config_mod
-    from pi_thimble.config import ZenohLinkConfig
     from pi_thimble.device import DeviceService
     from pi_thimble.hardware import open_hardware
     from pi_thimble.service_setup import open_links
+
+    cfg, endpoint = _bench_config(config_path, hardware, rate_hz, realtime_priority)
+    hw = open_hardware(cfg)
+    links: list[Link] = []
+    peer: subprocess.Popen[str] | None = None
+    try:
+        service = DeviceService(cfg, hw)
+        links = open_links(cfg, None, service)
+        peer = _start_peer(endpoint, cfg.device.id, rate_hz, seconds)
+        base = _warm_up(service)
+        window = _measure(service, hw, seconds)
+    finally:
+        for link in links:
+            link.close()
+        hw.close()
+        peer_out = _stop_peer(peer)
+    return _figures(cfg, rate_hz, service, base, window, peer_out)
+
+
+def _bench_config(config_path: str | None, hardware: Literal["pi", "emulated"] | None,
+                  rate_hz: float, realtime_priority: int | None) -> tuple[Config, str]:
+    """The config at ``config_path`` with the bench's rate, backend and one Zenoh link
+    listening on a free loopback port; and that endpoint."""
+    from pi_thimble import config as config_mod
+    from pi_thimble.config import ZenohLinkConfig
 
     cfg = config_mod.load(config_path)
     port = free_port()
@@ -74,52 +100,79 @@ def run_bench(config_path: str | None = None,
         hardware=dataclasses.replace(cfg.hardware, backend=hardware or "emulated"),
         links=(ZenohLinkConfig(listen=(endpoint,), prefix="bench"),),
     )
-    hw = open_hardware(cfg)
-    links: list[Link] = []
-    peer: subprocess.Popen[str] | None = None
-    try:
-        service = DeviceService(cfg, hw)
-        links = open_links(cfg, None, service)
-        peer = subprocess.Popen(
-            [sys.executable, "-m", "pi_thimble.bench", "--peer", "--connect", endpoint,
-             "--device-id", str(cfg.device.id), "--rate", str(rate_hz),
-             "--seconds", str(seconds + 3.0), "--prefix", "bench"],
-            stdout=subprocess.PIPE, text=True)
-        # run until the peer's commands arrive, then measure a clean window
-        t_wait = time.monotonic() + 20.0
-        while service.stats().commands_applied == 0 and time.monotonic() < t_wait:
-            service.run(duration=0.5, shutdown=False)
+    return cfg, endpoint
+
+
+def _start_peer(endpoint: str, device_id: int, rate_hz: float,
+                seconds: float) -> subprocess.Popen[str]:
+    """The command peer process (:func:`peer_main`), a little longer than the run."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "pi_thimble.bench", "--peer", "--connect", endpoint,
+         "--device-id", str(device_id), "--rate", str(rate_hz),
+         "--seconds", str(seconds + 3.0), "--prefix", "bench"],
+        stdout=subprocess.PIPE, text=True)
+
+
+def _warm_up(service: DeviceService) -> LoopStats:
+    """Run until the peer's commands arrive, then half a second more; the counters at the
+    start of the clean window (the jitter samples start afresh)."""
+    t_wait = time.monotonic() + 20.0
+    while service.stats().commands_applied == 0 and time.monotonic() < t_wait:
         service.run(duration=0.5, shutdown=False)
-        base = service.stats()
-        service.jitter_s = array("d")
-        emu = hw.emulator
-        e0 = emu.physics_cpu_s if emu is not None else 0.0
-        c0 = os.times()
-        w0 = time.monotonic()
-        l0 = time.thread_time()
-        service.run(duration=seconds, shutdown=False)  # the loop runs on this thread
-        l1 = time.thread_time()
-        w1 = time.monotonic()
-        c1 = os.times()
-        e1 = emu.physics_cpu_s if emu is not None else 0.0
-        st = service.stats()
-    finally:
-        for link in links:
-            link.close()
-        hw.close()
-        peer_out: dict[str, Any] = {}
-        if peer is not None:
-            peer.terminate()
-            try:
-                out, _ = peer.communicate(timeout=5.0)
-                peer_out = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
-            except (subprocess.TimeoutExpired, ValueError, IndexError):
-                peer.kill()
-                peer.communicate()
+    service.run(duration=0.5, shutdown=False)
+    base = service.stats()
+    service.jitter_s = array("d")
+    return base
+
+
+@dataclasses.dataclass(frozen=True)
+class _Window:
+    """What the measured window cost [s of CPU or wall] and the counters at its end."""
+
+    cpu_s: float  # user + system, the whole process
+    physics_s: float  # the emulator's physics (not on a Pi)
+    wall_s: float
+    loop_thread_s: float  # the loop thread (this one)
+    stats: LoopStats
+
+
+def _measure(service: DeviceService, hw: Hardware, seconds: float) -> _Window:
+    """Run the loop for ``seconds`` on this thread, timing the process, the loop thread and
+    the emulator's physics."""
+    emu = hw.emulator
+    e0 = emu.physics_cpu_s if emu is not None else 0.0
+    c0 = os.times()
+    w0 = time.monotonic()
+    l0 = time.thread_time()
+    service.run(duration=seconds, shutdown=False)  # the loop runs on this thread
+    l1 = time.thread_time()
+    w1 = time.monotonic()
+    c1 = os.times()
+    e1 = emu.physics_cpu_s if emu is not None else 0.0
+    st = service.stats()
+    return _Window(cpu_s=(c1.user - c0.user) + (c1.system - c0.system), physics_s=e1 - e0,
+                   wall_s=w1 - w0, loop_thread_s=l1 - l0, stats=st)
+
+
+def _stop_peer(peer: subprocess.Popen[str] | None) -> dict[str, Any]:
+    """Stop the peer; the counts it printed ({} if none)."""
+    peer_out: dict[str, Any] = {}
+    if peer is not None:
+        peer.terminate()
+        try:
+            out, _ = peer.communicate(timeout=5.0)
+            peer_out = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
+        except (subprocess.TimeoutExpired, ValueError, IndexError):
+            peer.kill()
+            peer.communicate()
+    return peer_out
+
+
+def _figures(cfg: Config, rate_hz: float, service: DeviceService, base: LoopStats, w: _Window,
+             peer_out: dict[str, Any]) -> dict[str, Any]:
+    """The bench's figures (module doc) from the window and the counters before and after."""
     jit = [x * 1e6 for x in service.jitter_s]
-    cpu = (c1.user - c0.user) + (c1.system - c0.system)
-    phys = e1 - e0
-    wall = w1 - w0
+    cpu, phys, wall, st = w.cpu_s, w.physics_s, w.wall_s, w.stats
     return {
         "rate_hz": rate_hz,
         "seconds": round(wall, 3),
@@ -133,8 +186,8 @@ def run_bench(config_path: str | None = None,
         "cpu_percent_service": round(100.0 * (cpu - phys) / wall, 2),  # the CPU goal's figure
         # where the service's share goes: the loop thread (without the physics, which runs
         # inside its ADC reads) and the rest (Zenoh's threads, which also apply the commands)
-        "loop_thread_cpu_percent_service": round(100.0 * (l1 - l0 - phys) / wall, 2),
-        "other_threads_cpu_percent": round(100.0 * (cpu - (l1 - l0)) / wall, 2),
+        "loop_thread_cpu_percent_service": round(100.0 * (w.loop_thread_s - phys) / wall, 2),
+        "other_threads_cpu_percent": round(100.0 * (cpu - w.loop_thread_s) / wall, 2),
         "realtime_priority": cfg.rates.realtime_priority,
         "commands_applied": st.commands_applied - base.commands_applied,
         "commands_rejected": sum(st.rejected) - sum(base.rejected),
