@@ -48,7 +48,7 @@ import sys
 import threading
 import time
 from array import array
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -264,9 +264,41 @@ def analyse(host: dict[str, np.ndarray], dev: dict[str, np.ndarray], meta: dict[
     pong_seq, pong_t_rx, pong_t_dev. dev: the series of :mod:`pi_thimble.latency`.
     clock: "shared" (one clock) or "estimated" (map device times with the ping-pong fit).
     """
-    from pi_thimble.latency import FLAG_CHANGED, FLAG_HELD, FLAG_PERIOD, FLAG_WRITTEN
+    rt = _round_trips(host, clock)
 
-    # --- raw Zenoh round trips
+    def h(t_dev: np.ndarray) -> np.ndarray:
+        return rt.fit.to_host(t_dev) if clock == "estimated" else np.asarray(t_dev, dtype=float)
+
+    cmd = _commands(host, dev, h)
+    st = _states(host, dev, h)
+    r = _figures(rt, cmd, st, host)
+    r.update({
+        "seconds": round(float(seconds), 3), "rate_hz": float(rate_hz),
+        "clock": clock,
+        "clock_offset_us": round(rt.fit.a * 1e6, 1),
+        "clock_drift_ppm": round(rt.fit.b * 1e6, 3),
+        "clock_offset_check_us": round(rt.fit_check.a * 1e6, 1),
+        "clock_offset_check_bound_us": round(0.5 * rt.fit_check.rtt_min * 1e6, 1),
+        "stages_cmd_us": cmd.stages,
+        "stages_state_us": st.stages,
+    })
+    r["goals"] = evaluate_goals(r)
+    r["device"] = meta
+    return r
+
+
+@dataclasses.dataclass(frozen=True)
+class _RoundTrips:
+    """The raw Zenoh round trips: [s], the pings answered, and the clock fits."""
+
+    rtt: np.ndarray
+    pongs: int  # pings answered
+    pings: int  # pings sent
+    fit: OffsetFit  # the one device times are mapped with (zero on a shared clock)
+    fit_check: OffsetFit  # the ping-pong fit, estimated either way (a check on a shared clock)
+
+
+def _round_trips(host: dict[str, np.ndarray], clock: str) -> _RoundTrips:
     ping_sent = host["ping_t_send"]
     pseq = host["pong_seq"].astype(np.int64)
     valid = (pseq >= 0) & (pseq < ping_sent.size)
@@ -278,11 +310,27 @@ def analyse(host: dict[str, np.ndarray], dev: dict[str, np.ndarray], meta: dict[
     fit_check = (estimate_offset(t_send, t_pdev, t_recv) if pseq.size
                  else ZERO_OFFSET)
     fit = fit_check if clock == "estimated" else ZERO_OFFSET
+    return _RoundTrips(rtt=rtt, pongs=int(pseq.size), pings=int(ping_sent.size), fit=fit,
+                       fit_check=fit_check)
 
-    def h(t_dev: np.ndarray) -> np.ndarray:
-        return fit.to_host(t_dev) if clock == "estimated" else np.asarray(t_dev, dtype=float)
 
-    # --- commands
+@dataclasses.dataclass(frozen=True)
+class _Commands:
+    """The commands paired by seq: their latency [s] (written ones), flags, and stages."""
+
+    latency: np.ndarray
+    applied: int  # paired (the device saw them)
+    flags: np.ndarray
+    written: np.ndarray  # bool per paired command: its application wrote the chip
+    stages: dict[str, dict[str, float | int]]
+
+
+def _commands(host: dict[str, np.ndarray], dev: dict[str, np.ndarray],
+              h: Callable[[np.ndarray], np.ndarray]) -> _Commands:
+    """Commands: ``t_host`` → the chip write (device times mapped to the host's by ``h``)."""
+    from pi_thimble.latency import FLAG_WRITTEN
+
+    ping_sent = host["ping_t_send"]
     ih, idv = pair_by_seq(host["cmd_seq"], dev["cmd_seq"])
     flags = dev["cmd_flags"][idv].astype(np.int64)
     written = (flags & FLAG_WRITTEN) != 0
@@ -292,7 +340,7 @@ def analyse(host: dict[str, np.ndarray], dev: dict[str, np.ndarray], meta: dict[
     t_chip_h = h(cmd["t_chip"])
     cmd_lat = (t_chip_h - t_host)[written]
     w = written
-    cmd_stages = {
+    stages = {
         "host_put_call": _st(host["cmd_t_ret"][ih][w] - t_host[w]),
         "host_raw_ping_put_call": _st(host["ping_t_ret"] - ping_sent
                                       if "ping_t_ret" in host else np.zeros(0)),
@@ -304,7 +352,27 @@ def analyse(host: dict[str, np.ndarray], dev: dict[str, np.ndarray], meta: dict[
         "chip_stamp_minus_driver_return": _st(cmd["t_chip"][w] - cmd["t_drv"][w]),
         "chip_to_on_command_applied": _st(cmd["t_applied"][w] - cmd["t_chip"][w]),
     }
-    # --- states
+    return _Commands(latency=cmd_lat, applied=int(ih.size), flags=flags, written=written,
+                     stages=stages)
+
+
+@dataclasses.dataclass(frozen=True)
+class _States:
+    """The period States paired by seq: their latency [s], counts, and stages."""
+
+    latency: np.ndarray
+    received: int  # paired
+    expected: int  # published up to the last one the host saw
+    gaps: int  # gaps in the host's sequence numbers
+    not_period: int  # mode-change States (not counted)
+    stages: dict[str, dict[str, float | int]]
+
+
+def _states(host: dict[str, np.ndarray], dev: dict[str, np.ndarray],
+            h: Callable[[np.ndarray], np.ndarray]) -> _States:
+    """States: ``t_device`` (the period's ADC sample) → the host link's receive callback."""
+    from pi_thimble.latency import FLAG_PERIOD
+
     sflags = dev["st_flags"].astype(np.int64)
     period = (sflags & FLAG_PERIOD) != 0
     dseq = dev["st_seq"][period].astype(np.int64)
@@ -313,7 +381,7 @@ def analyse(host: dict[str, np.ndarray], dev: dict[str, np.ndarray], meta: dict[
                                                    "t_put_ret")}
     t_rx = host["st_t_rx"][jh]
     st_lat = t_rx - h(st["t_device"])
-    st_stages = {
+    stages = {
         "period_start_to_adc_conversion": _st(st["t_conv"] - st["t_device"]),
         "period_start_to_adc_read_done": _st(st["t_adc"] - st["t_device"]),
         "adc_read_done_to_put": _st(st["t_put"] - st["t_adc"]),
@@ -325,13 +393,22 @@ def analyse(host: dict[str, np.ndarray], dev: dict[str, np.ndarray], meta: dict[
     st_expected = int(np.count_nonzero(dseq <= host_max_seq))
     hseq = np.unique(host["st_seq"].astype(np.int64))
     gaps = int(np.count_nonzero(np.diff(hseq) > 1)) if hseq.size > 1 else 0
+    return _States(latency=st_lat, received=int(jh.size), expected=st_expected, gaps=gaps,
+                   not_period=int(np.count_nonzero(~period)), stages=stages)
 
-    s_state, s_cmd, s_rtt = summary_us(st_lat), summary_us(cmd_lat), summary_us(rtt)
+
+def _figures(rt: _RoundTrips, cmd: _Commands, st: _States,
+             host: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The headline figures, overhead ratios and counts (in the result's key order)."""
+    from pi_thimble.latency import FLAG_CHANGED, FLAG_HELD
+
+    s_state, s_cmd, s_rtt = summary_us(st.latency), summary_us(cmd.latency), summary_us(rt.rtt)
     ratio_state = overhead_ratio(float(s_state["p50"]), float(s_rtt["p50"]))
     ratio_cmd = overhead_ratio(float(s_cmd["p50"]), float(s_rtt["p50"]))
     ratios = [x for x in (ratio_state, ratio_cmd) if math.isfinite(x)]
     n_sent = int(host["cmd_seq"].size)
-    r: dict[str, Any] = {
+    flags, written = cmd.flags, cmd.written
+    return {
         "state_latency_us_p50": s_state["p50"], "state_latency_us_p99": s_state["p99"],
         "state_latency_us_max": s_state["max"],
         "cmd_latency_us_p50": s_cmd["p50"], "cmd_latency_us_p99": s_cmd["p99"],
@@ -343,28 +420,17 @@ def analyse(host: dict[str, np.ndarray], dev: dict[str, np.ndarray], meta: dict[
         "state_overhead_ratio": round(ratio_state, 3),
         "cmd_overhead_ratio": round(ratio_cmd, 3),
         "state_samples": s_state["n"], "cmd_samples": s_cmd["n"], "zenoh_rtt_samples": s_rtt["n"],
-        "states_expected": st_expected, "states_lost": st_expected - int(jh.size),
-        "state_seq_gaps": gaps,
-        "states_not_period": int(np.count_nonzero(~period)),
-        "commands_sent": n_sent, "commands_applied": int(ih.size),
-        "commands_lost": n_sent - int(ih.size),
+        "states_expected": st.expected, "states_lost": st.expected - st.received,
+        "state_seq_gaps": st.gaps,
+        "states_not_period": st.not_period,
+        "commands_sent": n_sent, "commands_applied": cmd.applied,
+        "commands_lost": n_sent - cmd.applied,
         "commands_not_written": int(np.count_nonzero(~written)),
         "commands_held_back": int(np.count_nonzero((flags & FLAG_HELD) != 0)),
         "commands_pwm_registers_changed": int(np.count_nonzero((flags & FLAG_CHANGED) != 0)),
-        "pings_sent": int(ping_sent.size), "pongs_received": int(pseq.size),
-        "pings_lost": int(ping_sent.size) - int(pseq.size),
-        "seconds": round(float(seconds), 3), "rate_hz": float(rate_hz),
-        "clock": clock,
-        "clock_offset_us": round(fit.a * 1e6, 1),
-        "clock_drift_ppm": round(fit.b * 1e6, 3),
-        "clock_offset_check_us": round(fit_check.a * 1e6, 1),
-        "clock_offset_check_bound_us": round(0.5 * fit_check.rtt_min * 1e6, 1),
-        "stages_cmd_us": cmd_stages,
-        "stages_state_us": st_stages,
+        "pings_sent": rt.pings, "pongs_received": rt.pongs,
+        "pings_lost": rt.pings - rt.pongs,
     }
-    r["goals"] = evaluate_goals(r)
-    r["device"] = meta
-    return r
 
 
 # ----------------------------------------------------------------------------- processes
