@@ -108,14 +108,12 @@ def run_pick_and_place(n_robots: int = 2, out_dir: Path = Path("out/experiments"
     ``view_factory(team)`` (``--view``) returns a live view (host.controller.live_view.LiveView)
     that taps the recording; it is closed at the end.
     """
-    import threading
-
-    import zenoh
+    from pi_thimble.zenoh_session import open_session
 
     from host.bridge.operators.scripted import ScriptedOperator, ScriptedParams
-    from host.bridge.recording import Recorder, read_recording
+    from host.bridge.recording import read_recording
     from host.controller import session_report
-    from host.controller.session import SessionConfig, TeleopSession
+    from host.controller.session import SessionConfig
     from sim.team.mujoco_team import MujocoTeam, SensorNoise
     from sim.team.scene import SceneConfig, build_scene
 
@@ -138,40 +136,21 @@ def run_pick_and_place(n_robots: int = 2, out_dir: Path = Path("out/experiments"
     # one service for both thimbles, as on the lab's Pi; a fault injection (``during``) may
     # kill one thimble's process, so then one process each
     services = ThimbleServices(specs, workdir=services_dir, one_process=during is None)
-    zs = None
-    clients: dict[str, Any] = {}
-    view = None
     try:
         services.start()
-        zs = zenoh.open(host_zenoh_config(services.endpoints))
-        clients = open_clients(zs, services.specs)
-        with Recorder(rec_path, metadata={"experiment": "iv", "n_robots": n_robots,
-                                          "seed": seed}) as rec:
-            from host.bridge.foxglove_scene import SceneRecorder
-
-            rec = SceneRecorder(rec, team)  # type: ignore[assignment]  # + /tf, /scene  # + the team and object on Foxglove's /tf, /scene
-            view = view_factory(team) if view_factory is not None else None
-            if view is not None:
-                from host.controller.live_view import LiveViewRecorder
-
-                rec = LiveViewRecorder(rec, view)  # type: ignore[assignment]  # a Recorder + view
-            sess = TeleopSession(team, operator, clients, cfg, recorder=rec, progress=progress)
-            th = None
-            if during is not None:
-                th = threading.Thread(target=during, args=(sess, services), daemon=True)
-                th.start()
-            summary = sess.run()
-            if th is not None:
-                th.join(5.0)
+        with open_session(host_zenoh_config(services.endpoints)) as zs:
+            clients = open_clients(zs, services.specs)
+            try:
+                summary = _record_session(
+                    team, operator, clients, cfg, rec_path,
+                    {"experiment": "iv", "n_robots": n_robots, "seed": seed},
+                    progress=progress, view_factory=view_factory,
+                    during=None if during is None else (lambda sess: during(sess, services)))
+            finally:
+                for c in clients.values():
+                    with contextlib.suppress(Exception):
+                        c.close()
     finally:
-        if view is not None:
-            view.close()
-        for c in clients.values():
-            with contextlib.suppress(Exception):
-                c.close()
-        if zs is not None:
-            with contextlib.suppress(Exception):
-                zs.close()
         services.close()
         operator.close()
     rec_data = read_recording(rec_path)
@@ -196,6 +175,44 @@ def run_pick_and_place(n_robots: int = 2, out_dir: Path = Path("out/experiments"
     m["wall_time_s"] = round(wall, 3)
     (out / f"{stem}.json").write_text(json.dumps(session_report._clean(m), indent=2) + "\n")
     return PickPlaceResult(metrics=m, summary=summary, recording=rec_path, wall_s=wall)
+
+
+def _record_session(team: Any, operator: Any, clients: dict[str, Any], cfg: Any,
+                    rec_path: Path, metadata: dict[str, Any], *,
+                    progress: Callable[[Any], None] | None,
+                    view_factory: Callable[[Any], Any] | None,
+                    during: Callable[[Any], None] | None) -> dict[str, Any]:
+    """One TeleopSession recorded into ``rec_path`` (+ the team and object on Foxglove's /tf
+    and /scene, + the live view ``view_factory(team)`` if given, closed after the recording);
+    ``during(session)`` runs on a thread meanwhile. Returns the session's summary."""
+    import threading
+
+    from host.bridge.recording import Recorder
+    from host.controller.session import TeleopSession
+
+    view = None
+    try:
+        with Recorder(rec_path, metadata=metadata) as rec:
+            from host.bridge.foxglove_scene import SceneRecorder
+
+            rec = SceneRecorder(rec, team)  # type: ignore[assignment]  # + /tf, /scene  # + the team and object on Foxglove's /tf, /scene
+            view = view_factory(team) if view_factory is not None else None
+            if view is not None:
+                from host.controller.live_view import LiveViewRecorder
+
+                rec = LiveViewRecorder(rec, view)  # type: ignore[assignment]  # a Recorder + view
+            sess = TeleopSession(team, operator, clients, cfg, recorder=rec, progress=progress)
+            th = None
+            if during is not None:
+                th = threading.Thread(target=during, args=(sess,), daemon=True)
+                th.start()
+            summary = sess.run()
+            if th is not None:
+                th.join(5.0)
+        return summary
+    finally:
+        if view is not None:
+            view.close()
 
 
 def pad_share(s: dict[str, Any]) -> dict[str, Any]:
