@@ -155,30 +155,59 @@ class _RunProgress:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pi_thimble.errors import ConfigError, RunError
-    from pi_thimble.zenoh_session import settle_after_close
-
-    from host.bridge.operators.base import OperatorError, SteppedSource
-    from host.bridge.recording import Recorder
+    from host.bridge.operators.base import SteppedSource
     from host.bridge.zenoh_args import DEVICE_ENDPOINTS, zenoh_config
-    from host.controller.commands._common import (
-        check_robots,
-        describe_endpoints,
-        open_view,
-        open_zenoh,
-        output_file,
-        positive,
-    )
-    from host.controller.experiment_iv import TABLE_SIZE, open_clients
-    from host.controller.session import SessionConfig, TeleopSession
-    from host.controller.thimble_services import (
-        ThimbleServices,
-        ThimbleSpec,
-        host_zenoh_config,
-        parse_thimbles,
-    )
-    from sim.team.mujoco_team import MujocoTeam
-    from sim.team.scene import SceneConfig, build_scene
+    from host.controller.commands._common import zenoh_session
+    from host.controller.thimble_services import ThimbleServices, host_zenoh_config
+
+    thimbles, specs = _check_run_args(args)
+    keys_dir = getattr(args, "tls_dir", None)
+    services = ThimbleServices(specs, keys_dir=keys_dir, one_process=True) \
+        if (args.emulated_thimbles and specs) else None
+    clients: dict[str, Any] = {}
+    operator = None
+    op_samples = None
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    rec_path = None if args.no_record else (args.record or
+                                            Path(f"out/run-{stamp}.mcap").absolute())
+    try:
+        if services is not None:
+            services.start()
+            zconf = host_zenoh_config(services.endpoints, keys_dir)
+        else:
+            zconf = zenoh_config(args, connect=DEVICE_ENDPOINTS)
+        # the thimbles' and the zenoh operator's session: closed, its callback threads joined
+        # and settled on the way out (pi_thimble.zenoh_session.open_session)
+        with (zenoh_session(zconf) if specs or args.operator == "zenoh"
+              else contextlib.nullcontext()) as zs:
+            try:
+                if specs:
+                    clients = _connect_thimbles(zs, zconf, args, thimbles, specs, services)
+                operator = _run_operator(args, zs, thimbles)
+                summary = _run_session(args, operator, clients, rec_path)
+                op_samples = None if isinstance(operator, SteppedSource) \
+                    else operator.stats.samples
+            finally:
+                for c in clients.values():
+                    with contextlib.suppress(Exception):
+                        c.close()
+                if operator is not None:
+                    with contextlib.suppress(Exception):
+                        operator.close()
+    finally:
+        if services is not None:
+            services.close()
+    return _report(args, summary, rec_path, op_samples)
+
+
+def _check_run_args(args: argparse.Namespace) -> tuple[list[tuple[str, int]], list[Any]]:
+    """The arguments checked (ConfigError names what is allowed): the thimbles as (name, id)
+    and their ThimbleSpecs."""
+    from pi_thimble.errors import ConfigError
+
+    from host.controller.commands._common import check_robots, output_file, positive
+    from host.controller.rendering import check_finger_stiffness
+    from host.controller.thimble_services import ThimbleSpec, parse_thimbles
 
     check_robots(args.robots)
     positive("--duration", args.duration, unit="s")
@@ -191,8 +220,6 @@ def run(args: argparse.Namespace) -> int:
                           "thumb=1,index=2), or none") from exc
     if args.record is not None:
         args.record = output_file("--record", args.record)
-    from host.controller.rendering import check_finger_stiffness
-
     stiff = getattr(args, "finger_stiffness", None)
     if check_finger_stiffness(stiff):
         raise ConfigError("--finger-stiffness", stiff, "50..10000 N/m")
@@ -201,67 +228,83 @@ def run(args: argparse.Namespace) -> int:
                           "only with --emulated-thimbles (it sets the emulated fingers)")
     specs = [ThimbleSpec(n, i, seed=args.seed * 10 + i, finger_stiffness_n_m=stiff)
              for n, i in thimbles]
-    keys_dir = getattr(args, "tls_dir", None)
-    services = ThimbleServices(specs, keys_dir=keys_dir, one_process=True) \
-        if (args.emulated_thimbles and specs) else None
-    zs = None
-    clients: dict[str, Any] = {}
-    operator = None
-    op_samples = None
-    view = None
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    rec_path = None if args.no_record else (args.record or
-                                            Path(f"out/run-{stamp}.mcap").absolute())
-    try:
-        if services is not None:
-            services.start()
-            zconf = host_zenoh_config(services.endpoints, keys_dir)
-        else:
-            zconf = zenoh_config(args, connect=DEVICE_ENDPOINTS)
-        if specs or args.operator == "zenoh":
-            zs = open_zenoh(zconf)
-        if specs:
-            where = describe_endpoints(zconf)
-            print("thimble-host run: waiting up to "
-                  f"{args.wait:g} s for thimble(s) "
-                  + ", ".join(f"{n} (id {i})" for n, i in thimbles) + f" ({where})",
-                  file=sys.stderr, flush=True)
-            try:
-                clients = open_clients(zs, specs if services is None else services.specs,
-                                       prefix=args.prefix, timeout=args.wait)
-            except RuntimeError as exc:
-                raise RunError(
-                    f"{exc} ({where}, key prefix {args.prefix!r}). Start each thimble's "
-                    "device service (`pi-thimble run` on its Pi, or `thimble-host bridge` for "
-                    "a serial/CAN one) and point --connect at it, or use --emulated-thimbles, "
-                    "or --thimbles none") from exc
-            # --- duplicate ids: refuse to run a team whose thimble id is claimed twice ---
-            from host.bridge.discovery import find_clashes
+    return thimbles, specs
 
-            names = {s.device_id: s.name for s in specs}
-            assert zs is not None  # opened above for specs
-            clash = find_clashes(zs, args.prefix, list(names))
-            if clash:
-                raise RunError("; ".join(f"{names[e.device_id]}: {e.clash_text()}"
-                                         for e in clash))
-            # --- end duplicate ids ---
-        try:
-            operator = make_operator(args.operator, seed=args.seed, zenoh_session=zs,
-                                     prefix=args.prefix,
-                                     names=tuple(n for n, _ in thimbles) or ("thumb", "index"))
-        except OperatorError as exc:
-            raise ConfigError("--operator", args.operator, f"{OPERATOR_SPECS} ({exc})") from exc
-        team = MujocoTeam(build_scene(SceneConfig(n_robots=args.robots, table_size=TABLE_SIZE)),
-                          seed=args.seed)
-        duration = args.duration
-        if duration is None and args.operator.startswith(("qualisys:", "zenoh")):
-            duration = 60.0
-        cfg = SessionConfig(realtime=args.realtime, duration_s=duration,
-                            rendering=getattr(args, "rendering", "force"))
-        rec_cm = Recorder(rec_path, metadata={"command": "run", "operator": args.operator,
-                                              "n_robots": args.robots}) \
-            if rec_path is not None else contextlib.nullcontext()
-        live = _RunProgress(not args.no_progress)
+
+def _connect_thimbles(zs: Any, zconf: Any, args: argparse.Namespace,
+                      thimbles: list[tuple[str, int]], specs: list[Any],
+                      services: Any) -> dict[str, Any]:
+    """A client per thimble once its first state arrived (RunError says what to start), and
+    no thimble id claimed twice."""
+    from pi_thimble.errors import RunError
+
+    from host.bridge.discovery import find_clashes
+    from host.controller.commands._common import describe_endpoints
+    from host.controller.experiment_iv import open_clients
+
+    where = describe_endpoints(zconf)
+    print("thimble-host run: waiting up to "
+          f"{args.wait:g} s for thimble(s) "
+          + ", ".join(f"{n} (id {i})" for n, i in thimbles) + f" ({where})",
+          file=sys.stderr, flush=True)
+    try:
+        clients = open_clients(zs, specs if services is None else services.specs,
+                               prefix=args.prefix, timeout=args.wait)
+    except RuntimeError as exc:
+        raise RunError(
+            f"{exc} ({where}, key prefix {args.prefix!r}). Start each thimble's "
+            "device service (`pi-thimble run` on its Pi, or `thimble-host bridge` for "
+            "a serial/CAN one) and point --connect at it, or use --emulated-thimbles, "
+            "or --thimbles none") from exc
+    # --- duplicate ids: refuse to run a team whose thimble id is claimed twice ---
+    names = {s.device_id: s.name for s in specs}
+    clash = find_clashes(zs, args.prefix, list(names))
+    if clash:
+        for c in clients.values():  # not returned: the caller cannot close them
+            with contextlib.suppress(Exception):
+                c.close()
+        raise RunError("; ".join(f"{names[e.device_id]}: {e.clash_text()}" for e in clash))
+    return clients
+
+
+def _run_operator(args: argparse.Namespace, zs: Any, thimbles: list[tuple[str, int]]) -> Any:
+    """The operator source of ``--operator`` (on the Zenoh session ``zs`` for "zenoh")."""
+    from pi_thimble.errors import ConfigError
+
+    from host.bridge.operators.base import OperatorError
+
+    try:
+        return make_operator(args.operator, seed=args.seed, zenoh_session=zs,
+                             prefix=args.prefix,
+                             names=tuple(n for n, _ in thimbles) or ("thumb", "index"))
+    except OperatorError as exc:
+        raise ConfigError("--operator", args.operator, f"{OPERATOR_SPECS} ({exc})") from exc
+
+
+def _run_session(args: argparse.Namespace, operator: Any, clients: dict[str, Any],
+                 rec_path: Path | None) -> dict[str, Any]:
+    """The MuJoCo team and one TeleopSession, recorded (with the scene; tapped by the live
+    view with ``--view``), stopped by Ctrl-C; returns its summary."""
+    from host.bridge.recording import Recorder
+    from host.controller.commands._common import open_view
+    from host.controller.experiment_iv import TABLE_SIZE
+    from host.controller.session import SessionConfig, TeleopSession
+    from sim.team.mujoco_team import MujocoTeam
+    from sim.team.scene import SceneConfig, build_scene
+
+    team = MujocoTeam(build_scene(SceneConfig(n_robots=args.robots, table_size=TABLE_SIZE)),
+                      seed=args.seed)
+    duration = args.duration
+    if duration is None and args.operator.startswith(("qualisys:", "zenoh")):
+        duration = 60.0
+    cfg = SessionConfig(realtime=args.realtime, duration_s=duration,
+                        rendering=getattr(args, "rendering", "force"))
+    rec_cm = Recorder(rec_path, metadata={"command": "run", "operator": args.operator,
+                                          "n_robots": args.robots}) \
+        if rec_path is not None else contextlib.nullcontext()
+    live = _RunProgress(not args.no_progress)
+    view = None
+    try:
         with rec_cm as rec:
             if rec is not None:  # + the team and object on Foxglove's /tf and /scene
                 from host.bridge.foxglove_scene import SceneRecorder
@@ -279,22 +322,16 @@ def run(args: argparse.Namespace) -> int:
             finally:
                 signal.signal(signal.SIGINT, old)
                 live.end()
-        op_samples = None if isinstance(operator, SteppedSource) else operator.stats.samples
+        return summary
     finally:
         if view is not None:
             view.close()
-        for c in clients.values():
-            with contextlib.suppress(Exception):
-                c.close()
-        if operator is not None:
-            with contextlib.suppress(Exception):
-                operator.close()
-        if zs is not None:
-            with contextlib.suppress(Exception):
-                zs.close()
-            settle_after_close()  # Zenoh's callback threads, then a short wait
-        if services is not None:
-            services.close()
+
+
+def _report(args: argparse.Namespace, summary: dict[str, Any], rec_path: Path | None,
+            op_samples: int | None) -> int:
+    """The recording's figures and latency added to the summary, printed (``--json``: as
+    JSON); 1 when the operator never delivered a sample."""
     if rec_path is not None:
         summary["recording"] = str(rec_path)
         summary.update(_from_recording(rec_path, figures=not args.no_figures))
