@@ -133,13 +133,25 @@ def _make_servos(s: ServoConfig, i2c: Any, stream: Any, pwm: Any) -> ServoOutput
     return LgpioServo(pwm, gpios=s.gpios, freq_hz=s.freq_hz)
 
 
-def open_pi(cfg: Config, clock: Callable[[], float] = time.monotonic) -> Hardware:
-    """Open the real buses and chips of a Raspberry Pi (``clock`` is unused: real chips keep
-    their own time; it is there so that every backend opens alike)."""
+@dataclass(frozen=True)
+class Buses:
+    """What the drivers are opened over: a Pi's buses, or the emulated chips' (None: not used
+    by the config's ADC and servo driver)."""
+
+    spi: Any = None
+    adc_i2c: Any = None
+    servo_i2c: Any = None
+    stream: Any = None  # the Maestro's serial port
+    pwm: Any = None  # the lgpio chip
+
+
+def open_pi_buses(a: AdcConfig, s: ServoConfig, closers: list[Callable[[], None]]) -> Buses:
+    """Open the real buses the ADC ``a`` and the servo driver ``s`` need: the SPI device, the
+    I2C bus(es) (one per bus number, shared by both), the serial port or the GPIO chip; each
+    one's close is appended to ``closers`` as it opens (so a failure half-way closes what
+    opened)."""
     from pi_thimble import buses
 
-    a, s = cfg.hardware.adc, cfg.hardware.servos
-    closers: list[Callable[[], None]] = []
     i2c_by_bus: dict[int, Any] = {}
 
     def i2c(n: int) -> Any:
@@ -149,21 +161,32 @@ def open_pi(cfg: Config, clock: Callable[[], float] = time.monotonic) -> Hardwar
             closers.append(bus.close)
         return i2c_by_bus[n]
 
+    spi = None
+    if a.chip == "mcp3008":
+        spi = buses.SpidevBus(a.spi_bus, a.spi_device, a.spi_speed_hz)
+        closers.append(spi.close)
+    adc_i2c = i2c(a.i2c_bus) if a.chip == "ads1115" else None
+    stream = pwm = None
+    if s.driver == "maestro":
+        stream = buses.open_serial(s.port, s.baud)
+        closers.append(stream.close)
+    elif s.driver == "lgpio":
+        pwm = buses.LgpioPwm(s.gpio_chip)
+        closers.append(pwm.close)
+    servo_i2c = i2c(s.i2c_bus) if s.driver == "pca9685" else None
+    return Buses(spi=spi, adc_i2c=adc_i2c, servo_i2c=servo_i2c, stream=stream, pwm=pwm)
+
+
+def open_pi(cfg: Config, clock: Callable[[], float] = time.monotonic) -> Hardware:
+    """Open the real buses and chips of a Raspberry Pi (``clock`` is unused: real chips keep
+    their own time; it is there so that every backend opens alike)."""
+    a, s = cfg.hardware.adc, cfg.hardware.servos
+    closers: list[Callable[[], None]] = []
     try:
-        spi = None
-        if a.chip == "mcp3008":
-            spi = buses.SpidevBus(a.spi_bus, a.spi_device, a.spi_speed_hz)
-            closers.append(spi.close)
-        adc = _make_adc(a, spi, i2c(a.i2c_bus) if a.chip == "ads1115" else None)
+        b = open_pi_buses(a, s, closers)
+        adc = _make_adc(a, b.spi, b.adc_i2c)
         closers.append(adc.close)
-        stream = pwm = None
-        if s.driver == "maestro":
-            stream = buses.open_serial(s.port, s.baud)
-            closers.append(stream.close)
-        elif s.driver == "lgpio":
-            pwm = buses.LgpioPwm(s.gpio_chip)
-            closers.append(pwm.close)
-        servos = _make_servos(s, i2c(s.i2c_bus) if s.driver == "pca9685" else None, stream, pwm)
+        servos = _make_servos(s, b.servo_i2c, b.stream, b.pwm)
     except BaseException:
         close_all(closers, quiet=True)  # already failing: keep the first error
         raise

@@ -33,7 +33,7 @@ from pi_thimble import __version__
 from pi_thimble.config import Config, ZenohLinkConfig
 from pi_thimble.device import MAX_JITTER_SAMPLES, DeviceService, _set_timer_slack
 from pi_thimble.errors import ThimbleError
-from pi_thimble.hardware import Hardware, _make_adc, close_all
+from pi_thimble.hardware import Buses, Hardware, _make_adc, close_all, open_pi_buses
 from pi_thimble.rig import Rig
 
 log = logging.getLogger(__name__)
@@ -102,47 +102,13 @@ def open_rig_hardware(rig: Rig, clock: Callable[[], float] = time.monotonic) -> 
     emus: list[Any] = []
     try:
         if backend == "emulated":
-            from pi_thimble.emulator.device import EmulatedThimble
-            from pi_thimble.emulator.rig import SharedChips
-
-            shared = SharedChips(first, clock=clock)
-            closers.append(shared.close)
-            for c in cfgs:
-                emus.append(EmulatedThimble(c, seed=c.hardware.emulator.seed,
-                                            faults=c.hardware.emulator.faults, clock=clock,
-                                            shared=shared))
-            spi, i2c, stream, pwm = shared.spi, shared.i2c, shared.stream, shared.pwm
-        else:
-            from pi_thimble import buses
-
-            a, s = first.hardware.adc, first.hardware.servos
-            i2c_by_bus: dict[int, Any] = {}
-
-            def i2c_of(n: int) -> Any:
-                if n not in i2c_by_bus:
-                    bus = buses.SMBus2Bus(n)
-                    i2c_by_bus[n] = bus
-                    closers.append(bus.close)
-                return i2c_by_bus[n]
-
-            spi = stream = pwm = None
-            if a.chip == "mcp3008":
-                spi = buses.SpidevBus(a.spi_bus, a.spi_device, a.spi_speed_hz)
-                closers.append(spi.close)
-            if s.driver == "maestro":
-                stream = buses.open_serial(s.port, s.baud)
-                closers.append(stream.close)
-            elif s.driver == "lgpio":
-                pwm = buses.LgpioPwm(s.gpio_chip)
-                closers.append(pwm.close)
-            i2c = {"adc": i2c_of(a.i2c_bus) if a.chip == "ads1115" else None,
-                   "servos": i2c_of(s.i2c_bus) if s.driver == "pca9685" else None}
-        a = first.hardware.adc
-        adc_i2c = i2c if backend == "emulated" else i2c["adc"]
-        servo_i2c = i2c if backend == "emulated" else i2c["servos"]
-        adc = _make_adc(a, spi, adc_i2c)  # one ADC driver: every thimble reads its input
+            shared, buses = _open_emulated_chips(rig, clock, closers, emus)
+        else:  # the real buses, as a single thimble's (pi_thimble.hardware.open_pi) opens them
+            buses = open_pi_buses(first.hardware.adc, first.hardware.servos, closers)
+        # one ADC driver: every thimble reads its input
+        adc = _make_adc(first.hardware.adc, buses.spi, buses.adc_i2c)
         closers.append(adc.close)
-        servos = _servo_views(cfgs, servo_i2c, stream, pwm)
+        servos = _servo_views(cfgs, buses.servo_i2c, buses.stream, buses.pwm)
     except BaseException:
         for e in emus:
             e.close()
@@ -153,6 +119,24 @@ def open_rig_hardware(rig: Rig, clock: Callable[[], float] = time.monotonic) -> 
                       emulator=emus[i] if emus else None)
              for i, (c, sv) in enumerate(zip(cfgs, servos, strict=True))]
     return RigHardware(views, closers, backend, shared)
+
+
+def _open_emulated_chips(rig: Rig, clock: Callable[[], float],
+                         closers: list[Callable[[], None]],
+                         emus: list[Any]) -> tuple[Any, Buses]:
+    """The rig's shared emulated chips and one emulated thimble (physics) per thimble on them
+    (appended to ``emus``); returns (the shared chips, their buses)."""
+    from pi_thimble.emulator.device import EmulatedThimble
+    from pi_thimble.emulator.rig import SharedChips
+
+    shared = SharedChips(rig.shared, clock=clock)
+    closers.append(shared.close)
+    for c in rig.thimbles:
+        emus.append(EmulatedThimble(c, seed=c.hardware.emulator.seed,
+                                    faults=c.hardware.emulator.faults, clock=clock,
+                                    shared=shared))
+    return shared, Buses(spi=shared.spi, adc_i2c=shared.i2c, servo_i2c=shared.i2c,
+                         stream=shared.stream, pwm=shared.pwm)
 
 
 # ----------------------------------------------------------------------------- the loop
