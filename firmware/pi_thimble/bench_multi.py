@@ -71,47 +71,45 @@ def _stop(peers: list[subprocess.Popen[str]]) -> list[dict[str, Any]]:
 
 
 def _floor(n: int, seconds: float, rate_hz: float) -> dict[str, Any]:
-    import zenoh
-
     from pi_thimble.links.zenoh_link import ZenohLink
     from pi_thimble.protocol import Mode, ModeReason, State
     from pi_thimble.zenoh_config import make_config
+    from pi_thimble.zenoh_session import open_session
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     got = [0] * n
-    session = zenoh.open(make_config(mode="peer", listen=[endpoint]))
-    links = []
-    peers: list[subprocess.Popen[str]] = []
-    try:
-        for i in range(n):
-            def on_command(_msg: object, i: int = i) -> None:
-                got[i] += 1
+    with open_session(make_config(mode="peer", listen=[endpoint])) as session:
+        links = []
+        peers: list[subprocess.Popen[str]] = []
+        try:
+            for i in range(n):
+                def on_command(_msg: object, i: int = i) -> None:
+                    got[i] += 1
 
-            links.append(ZenohLink(session, prefix="bench", role="device", device_id=i + 1,
-                                   on_message=on_command))
-        peers = _peers(endpoint, [i + 1 for i in range(n)], rate_hz, seconds + 25.0)
-        t_wait = time.monotonic() + 20.0
-        while min(got) == 0 and time.monotonic() < t_wait:
-            time.sleep(0.05)
-        time.sleep(0.5)
-        period, seq = 1.0 / rate_hz, 0
-        n0, c0, w0 = sum(got), os.times(), time.monotonic()
-        t_next = w0
-        while time.monotonic() - w0 < seconds:
-            t = time.monotonic()
-            for i, link in enumerate(links):
-                link.send(State(device_id=i + 1, seq=seq, t_device=t, force=0.0, adc_raw=0,
-                                alpha=0.0, beta=0.0, d=0.0, pulses_us=(1500.0, 1500.0, 1500.0),
-                                mode=Mode.ACTIVE, reason=ModeReason.NONE))
-            seq += 1
-            t_next += period
-            time.sleep(max(0.0, t_next - time.monotonic()))
-        w1, c1 = time.monotonic(), os.times()
-    finally:
-        _stop(peers)
-        for link in links:
-            link.close()
-        session.close()
+                links.append(ZenohLink(session, prefix="bench", role="device", device_id=i + 1,
+                                       on_message=on_command))
+            peers = _peers(endpoint, [i + 1 for i in range(n)], rate_hz, seconds + 25.0)
+            t_wait = time.monotonic() + 20.0
+            while min(got) == 0 and time.monotonic() < t_wait:
+                time.sleep(0.05)
+            time.sleep(0.5)
+            period, seq = 1.0 / rate_hz, 0
+            n0, c0, w0 = sum(got), os.times(), time.monotonic()
+            t_next = w0
+            while time.monotonic() - w0 < seconds:
+                t = time.monotonic()
+                for i, link in enumerate(links):
+                    link.send(State(device_id=i + 1, seq=seq, t_device=t, force=0.0, adc_raw=0,
+                                    alpha=0.0, beta=0.0, d=0.0, pulses_us=(1500.0, 1500.0, 1500.0),
+                                    mode=Mode.ACTIVE, reason=ModeReason.NONE))
+                seq += 1
+                t_next += period
+                time.sleep(max(0.0, t_next - time.monotonic()))
+            w1, c1 = time.monotonic(), os.times()
+        finally:
+            _stop(peers)
+            for link in links:
+                link.close()
     wall = w1 - w0
     cpu = (c1.user - c0.user) + (c1.system - c0.system)
     return {"links": n, "seconds": round(wall, 3), "states_sent": seq * n,
@@ -120,43 +118,39 @@ def _floor(n: int, seconds: float, rate_hz: float) -> dict[str, Any]:
 
 def _service(n: int, seconds: float, rate_hz: float, realtime_priority: int) -> dict[str, Any]:
     from pi_thimble import rig as rig_mod
-    from pi_thimble.multi import MultiService, open_rig_hardware, open_rig_links
+    from pi_thimble.multi import MultiService, open_rig_hardware, rig_links
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     rig = rig_mod.from_dict(_rig_doc(n, endpoint, rate_hz, realtime_priority),
                             source="<bench>")
     hw = open_rig_hardware(rig)
-    links: list[Any] = []
-    sessions: list[Any] = []
     peers: list[subprocess.Popen[str]] = []
     try:
         multi = MultiService(rig, hw, [None] * n)
-        links, sessions = open_rig_links(rig, None, multi.services)
-        peers = _peers(endpoint, [s.device_id for s in multi.services], rate_hz,
-                       seconds + 25.0)
-        t_wait = time.monotonic() + 20.0
-        while (min(s.stats().commands_applied for s in multi.services) == 0
-               and time.monotonic() < t_wait):
-            multi.run(duration=0.5, shutdown=False)
-        multi.run(duration=0.5, shutdown=False)
-        base = [s.stats() for s in multi.services]
-        over0 = multi.overruns
-        for s in multi.services:
-            s.jitter_s = array("d")
-        emus = [v.emulator for v in hw.views]
-        e0 = sum(e.physics_cpu_s for e in emus)
-        c0, w0 = os.times(), time.monotonic()
-        multi.run(duration=seconds, shutdown=False)
-        w1, c1 = time.monotonic(), os.times()
-        e1 = sum(e.physics_cpu_s for e in emus)
-        st = [s.stats() for s in multi.services]
-        jit = [[x * 1e3 for x in s.jitter_s] for s in multi.services]
+        with rig_links(rig, None, multi.services):
+            try:
+                peers = _peers(endpoint, [s.device_id for s in multi.services], rate_hz,
+                               seconds + 25.0)
+                t_wait = time.monotonic() + 20.0
+                while (min(s.stats().commands_applied for s in multi.services) == 0
+                       and time.monotonic() < t_wait):
+                    multi.run(duration=0.5, shutdown=False)
+                multi.run(duration=0.5, shutdown=False)
+                base = [s.stats() for s in multi.services]
+                over0 = multi.overruns
+                for s in multi.services:
+                    s.jitter_s = array("d")
+                emus = [v.emulator for v in hw.views]
+                e0 = sum(e.physics_cpu_s for e in emus)
+                c0, w0 = os.times(), time.monotonic()
+                multi.run(duration=seconds, shutdown=False)
+                w1, c1 = time.monotonic(), os.times()
+                e1 = sum(e.physics_cpu_s for e in emus)
+                st = [s.stats() for s in multi.services]
+                jit = [[x * 1e3 for x in s.jitter_s] for s in multi.services]
+            finally:
+                peer_out = _stop(peers)
     finally:
-        peer_out = _stop(peers)
-        for link in links:
-            link.close()
-        for s in sessions:
-            s.close()
         hw.close()
     wall = w1 - w0
     cpu = (c1.user - c0.user) + (c1.system - c0.system)

@@ -9,7 +9,7 @@ machine, counters and State stream. :class:`MultiService` runs their periods in 
 thread (each period reads every thimble's ADC channel in turn, then runs its safety and
 publishes its State); commands are applied on the links' receive threads as in a
 single-thimble service. One lock is shared by every thimble, so two thimbles never touch the
-shared buses at the same time. One Zenoh session serves them all (:func:`open_rig_links`).
+shared buses at the same time. One Zenoh session serves them all (:func:`rig_links`).
 
 Isolation: a thimble's bad command, watchdog trip or FAULT (open divider, its retry) touches
 only its own state and its own channels; the servo driver's start-up and recovery leave a
@@ -20,13 +20,15 @@ chip NAKs) is seen by every thimble on it, as on the real rig.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import json
 import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 from pi_thimble import __version__
@@ -275,46 +277,51 @@ def _rig_acl(rig: Rig, lc: ZenohLinkConfig) -> dict[str, Any]:
     return acl
 
 
-def open_rig_links(rig: Rig, args: argparse.Namespace | None,
-                   services: Sequence[DeviceService]) -> tuple[list[Any], list[Any]]:
-    """One Zenoh session per ``[[links]]`` entry, shared by every thimble: a device-role
-    :class:`ZenohLink` per thimble on it (its own keys, liveliness token and info queryable).
-    Zenoh flags (``--mode/--connect/--listen``) override the first link. Returns (links,
-    sessions); the caller closes the links, then the sessions."""
+@contextmanager
+def rig_links(rig: Rig, args: argparse.Namespace | None,
+              services: Sequence[DeviceService]) -> Iterator[list[Any]]:
+    """``with rig_links(rig, args, services) as links:`` — one Zenoh session per ``[[links]]``
+    entry, shared by every thimble: a device-role :class:`ZenohLink` per thimble on it (its
+    own keys, liveliness token and info queryable). Zenoh flags (``--mode/--connect/
+    --listen``) override the first link. On the way out the links close, then the sessions
+    (:func:`pi_thimble.zenoh_session.open_session`: closed, Zenoh's callback threads joined,
+    settled; a failing close is logged)."""
     import zenoh
 
     from pi_thimble import zenoh_config
     from pi_thimble.links.zenoh_link import ZenohLink
     from pi_thimble.service_setup import zenoh_section as _zenoh_section
+    from pi_thimble.zenoh_session import open_session
+
+    def closing_failed(exc: Exception) -> None:
+        log.warning("closing zenoh session: %s", exc)
 
     links: list[Any] = []
-    sessions: list[Any] = []
     first = rig.shared
-    try:
-        for i, lc in enumerate(first.links):
-            assert isinstance(lc, ZenohLinkConfig)  # rig.py refuses others with several
-            section = {**_zenoh_section(lc), **zenoh_config.device_section(lc, first.device.id)}
-            zc = zenoh_config.config_from(args if i == 0 else None, section)
-            if lc.security == "mtls" and lc.acl.enabled:
-                zc.insert_json5("access_control", json.dumps(_rig_acl(rig, lc)))
-            try:
-                session = zenoh.open(zc)
-            except zenoh.ZError as exc:
-                raise ThimbleError(f"zenoh session of links[{i}] could not open: {exc}") \
-                    from exc
-            sessions.append(session)
-            for svc in services:
-                link = ZenohLink(session, prefix=lc.prefix, role="device",
-                                 device_id=svc.device_id)
-                svc.attach(link)
-                links.append(link)
-    except BaseException:
-        for link in links:
-            link.close()
-        for s in sessions:
-            s.close()
-        raise
-    return links, sessions
+    with contextlib.ExitStack() as sessions:
+        try:
+            for i, lc in enumerate(first.links):
+                assert isinstance(lc, ZenohLinkConfig)  # rig.py refuses others with several
+                section = {**_zenoh_section(lc),
+                           **zenoh_config.device_section(lc, first.device.id)}
+                zc = zenoh_config.config_from(args if i == 0 else None, section)
+                if lc.security == "mtls" and lc.acl.enabled:
+                    zc.insert_json5("access_control", json.dumps(_rig_acl(rig, lc)))
+                try:
+                    session = sessions.enter_context(
+                        open_session(zc, on_close_error=closing_failed))
+                except zenoh.ZError as exc:
+                    raise ThimbleError(f"zenoh session of links[{i}] could not open: {exc}") \
+                        from exc
+                for svc in services:
+                    link = ZenohLink(session, prefix=lc.prefix, role="device",
+                                     device_id=svc.device_id)
+                    svc.attach(link)
+                    links.append(link)
+            yield links
+        finally:
+            for link in links:
+                link.close()
 
 
 # ----------------------------------------------------------------------------- run
@@ -336,37 +343,33 @@ def run_rig(rig: Rig, args: argparse.Namespace | None, *, duration: float | None
 
     cals = [_load_calibration(c) for c in rig.thimbles]
     hw = open_rig_hardware(rig)
-    links: list[Any] = []
-    sessions: list[Any] = []
     guards: list[Any] = []
     try:
         multi = MultiService(rig, hw, cals)
-        links, sessions = open_rig_links(rig, args, multi.services)
-        for svc in multi.services:  # each thimble: its links on every session
-            guards.extend(IdGuard.attach_all(
-                [lk for lk in links if lk.device_id == svc.device_id], svc))
-        names = ", ".join(f"{s.device_id} ({s.cfg.device.name})" for s in multi.services)
-        status = (f"{len(multi.services)} thimbles {names} at {rig.shared.rates.loop_hz:g} Hz, "
-                  f"hardware {rig.shared.hardware.backend}")
-        if notifier is not None and notifier.enabled:
-            _systemd_hooks(multi, notifier, status)
-        if install_signals:
-            install_stop_signals(multi.request_stop, _stopping)
-        log.info("pi-thimble %s: %s, links %s", __version__, status,
-                 ", ".join(sorted({link.describe() for link in links})))
-        run_loop_thread(lambda: multi.run(duration=duration))
-        return multi
-    finally:
-        _stopping("shutdown")
-        for g in guards:
-            g.close()
-        for link in links:
-            link.close()
-        for s in sessions:
+        with rig_links(rig, args, multi.services) as links:
             try:
-                s.close()
-            except Exception as exc:  # noqa: BLE001 - closing
-                log.warning("closing zenoh session: %s", exc)
+                for svc in multi.services:  # each thimble: its links on every session
+                    guards.extend(IdGuard.attach_all(
+                        [lk for lk in links if lk.device_id == svc.device_id], svc))
+                names = ", ".join(f"{s.device_id} ({s.cfg.device.name})"
+                                  for s in multi.services)
+                status = (f"{len(multi.services)} thimbles {names} at "
+                          f"{rig.shared.rates.loop_hz:g} Hz, "
+                          f"hardware {rig.shared.hardware.backend}")
+                if notifier is not None and notifier.enabled:
+                    _systemd_hooks(multi, notifier, status)
+                if install_signals:
+                    install_stop_signals(multi.request_stop, _stopping)
+                log.info("pi-thimble %s: %s, links %s", __version__, status,
+                         ", ".join(sorted({link.describe() for link in links})))
+                run_loop_thread(lambda: multi.run(duration=duration))
+                return multi
+            finally:  # before the links and sessions close
+                _stopping("shutdown")
+                for g in guards:
+                    g.close()
+    finally:
+        _stopping("shutdown")  # (once: a later call does nothing)
         hw.close()
 
 

@@ -44,11 +44,13 @@ def settle_after_close(seconds: float = 0.3) -> None:
 
 @contextmanager
 def open_session(config: Any, *, settle_s: float = 0.3,
-                 opener: Callable[[Any], Any] | None = None) -> Iterator[Any]:
+                 opener: Callable[[Any], Any] | None = None,
+                 on_close_error: Callable[[Exception], None] | None = None) -> Iterator[Any]:
     """``with open_session(make_config(...)) as session:`` — a ``zenoh.Session`` that is
     closed, its callback threads joined and settled (``settle_s`` [s]) on the way out.
     ``opener`` replaces ``zenoh.open`` (a CLI's wrapper that turns a failure into its own
-    error message)."""
+    error message). A close that fails raises, unless ``on_close_error`` is given: then it is
+    handed the error (a device service shutting down logs it and goes on closing)."""
     if opener is None:
         import zenoh
 
@@ -59,5 +61,9 @@ def open_session(config: Any, *, settle_s: float = 0.3,
     finally:
         try:
             session.close()
+        except Exception as exc:
+            if on_close_error is None:
+                raise
+            on_close_error(exc)
         finally:
             settle_after_close(settle_s)

@@ -222,3 +222,30 @@ def test_config_errors_name_the_field(toml, field):
     with pytest.raises(ConfigError) as ei:
         config_from(None, toml)
     assert ei.value.field == field
+
+
+def test_open_session_closes_and_a_failing_close_raises_or_is_handed_over():
+    """open_session closes the session on the way out; a close that fails raises, unless
+    on_close_error is given (the rig's device service logs it and goes on)."""
+    from pi_thimble.zenoh_session import open_session
+
+    class Session:
+        def __init__(self, fail: bool) -> None:
+            self.fail, self.closed = fail, False
+
+        def close(self) -> None:
+            self.closed = True
+            if self.fail:
+                raise RuntimeError("close failed")
+
+    with open_session(None, settle_s=0.0, opener=lambda _c: Session(False)) as s:
+        pass
+    assert s.closed
+    with pytest.raises(RuntimeError, match="close failed"):
+        with open_session(None, settle_s=0.0, opener=lambda _c: Session(True)):
+            pass
+    seen: list[Exception] = []
+    with open_session(None, settle_s=0.0, opener=lambda _c: Session(True),
+                      on_close_error=seen.append) as s:
+        pass
+    assert s.closed and [str(e) for e in seen] == ["close failed"]
