@@ -9,7 +9,7 @@ machine, counters and State stream. :class:`MultiService` runs their periods in 
 thread (each period reads every thimble's ADC channel in turn, then runs its safety and
 publishes its State); commands are applied on the links' receive threads as in a
 single-thimble service. One lock is shared by every thimble, so two thimbles never touch the
-shared buses at the same time. One Zenoh session serves them all (:func:`open_rig_links`).
+shared buses at the same time. One Zenoh session serves them all (:func:`rig_links`).
 
 Isolation: a thimble's bad command, watchdog trip or FAULT (open divider, its retry) touches
 only its own state and its own channels; the servo driver's start-up and recovery leave a
@@ -20,20 +20,22 @@ chip NAKs) is seen by every thimble on it, as on the real rig.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import json
 import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 from pi_thimble import __version__
 from pi_thimble.config import Config, ZenohLinkConfig
 from pi_thimble.device import MAX_JITTER_SAMPLES, DeviceService, _set_timer_slack
 from pi_thimble.errors import ThimbleError
-from pi_thimble.hardware import Hardware, _make_adc, close_all
+from pi_thimble.hardware import Buses, Hardware, _make_adc, close_all, open_pi_buses
 from pi_thimble.rig import Rig
 
 log = logging.getLogger(__name__)
@@ -102,47 +104,13 @@ def open_rig_hardware(rig: Rig, clock: Callable[[], float] = time.monotonic) -> 
     emus: list[Any] = []
     try:
         if backend == "emulated":
-            from pi_thimble.emulator.device import EmulatedThimble
-            from pi_thimble.emulator.rig import SharedChips
-
-            shared = SharedChips(first, clock=clock)
-            closers.append(shared.close)
-            for c in cfgs:
-                emus.append(EmulatedThimble(c, seed=c.hardware.emulator.seed,
-                                            faults=c.hardware.emulator.faults, clock=clock,
-                                            shared=shared))
-            spi, i2c, stream, pwm = shared.spi, shared.i2c, shared.stream, shared.pwm
-        else:
-            from pi_thimble import buses
-
-            a, s = first.hardware.adc, first.hardware.servos
-            i2c_by_bus: dict[int, Any] = {}
-
-            def i2c_of(n: int) -> Any:
-                if n not in i2c_by_bus:
-                    bus = buses.SMBus2Bus(n)
-                    i2c_by_bus[n] = bus
-                    closers.append(bus.close)
-                return i2c_by_bus[n]
-
-            spi = stream = pwm = None
-            if a.chip == "mcp3008":
-                spi = buses.SpidevBus(a.spi_bus, a.spi_device, a.spi_speed_hz)
-                closers.append(spi.close)
-            if s.driver == "maestro":
-                stream = buses.open_serial(s.port, s.baud)
-                closers.append(stream.close)
-            elif s.driver == "lgpio":
-                pwm = buses.LgpioPwm(s.gpio_chip)
-                closers.append(pwm.close)
-            i2c = {"adc": i2c_of(a.i2c_bus) if a.chip == "ads1115" else None,
-                   "servos": i2c_of(s.i2c_bus) if s.driver == "pca9685" else None}
-        a = first.hardware.adc
-        adc_i2c = i2c if backend == "emulated" else i2c["adc"]
-        servo_i2c = i2c if backend == "emulated" else i2c["servos"]
-        adc = _make_adc(a, spi, adc_i2c)  # one ADC driver: every thimble reads its input
+            shared, buses = _open_emulated_chips(rig, clock, closers, emus)
+        else:  # the real buses, as a single thimble's (pi_thimble.hardware.open_pi) opens them
+            buses = open_pi_buses(first.hardware.adc, first.hardware.servos, closers)
+        # one ADC driver: every thimble reads its input
+        adc = _make_adc(first.hardware.adc, buses.spi, buses.adc_i2c)
         closers.append(adc.close)
-        servos = _servo_views(cfgs, servo_i2c, stream, pwm)
+        servos = _servo_views(cfgs, buses.servo_i2c, buses.stream, buses.pwm)
     except BaseException:
         for e in emus:
             e.close()
@@ -153,6 +121,24 @@ def open_rig_hardware(rig: Rig, clock: Callable[[], float] = time.monotonic) -> 
                       emulator=emus[i] if emus else None)
              for i, (c, sv) in enumerate(zip(cfgs, servos, strict=True))]
     return RigHardware(views, closers, backend, shared)
+
+
+def _open_emulated_chips(rig: Rig, clock: Callable[[], float],
+                         closers: list[Callable[[], None]],
+                         emus: list[Any]) -> tuple[Any, Buses]:
+    """The rig's shared emulated chips and one emulated thimble (physics) per thimble on them
+    (appended to ``emus``); returns (the shared chips, their buses)."""
+    from pi_thimble.emulator.device import EmulatedThimble
+    from pi_thimble.emulator.rig import SharedChips
+
+    shared = SharedChips(rig.shared, clock=clock)
+    closers.append(shared.close)
+    for c in rig.thimbles:
+        emus.append(EmulatedThimble(c, seed=c.hardware.emulator.seed,
+                                    faults=c.hardware.emulator.faults, clock=clock,
+                                    shared=shared))
+    return shared, Buses(spi=shared.spi, adc_i2c=shared.i2c, servo_i2c=shared.i2c,
+                         stream=shared.stream, pwm=shared.pwm)
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -291,46 +277,51 @@ def _rig_acl(rig: Rig, lc: ZenohLinkConfig) -> dict[str, Any]:
     return acl
 
 
-def open_rig_links(rig: Rig, args: argparse.Namespace | None,
-                   services: Sequence[DeviceService]) -> tuple[list[Any], list[Any]]:
-    """One Zenoh session per ``[[links]]`` entry, shared by every thimble: a device-role
-    :class:`ZenohLink` per thimble on it (its own keys, liveliness token and info queryable).
-    Zenoh flags (``--mode/--connect/--listen``) override the first link. Returns (links,
-    sessions); the caller closes the links, then the sessions."""
+@contextmanager
+def rig_links(rig: Rig, args: argparse.Namespace | None,
+              services: Sequence[DeviceService]) -> Iterator[list[Any]]:
+    """``with rig_links(rig, args, services) as links:`` — one Zenoh session per ``[[links]]``
+    entry, shared by every thimble: a device-role :class:`ZenohLink` per thimble on it (its
+    own keys, liveliness token and info queryable). Zenoh flags (``--mode/--connect/
+    --listen``) override the first link. On the way out the links close, then the sessions
+    (:func:`pi_thimble.zenoh_session.open_session`: closed, Zenoh's callback threads joined,
+    settled; a failing close is logged)."""
     import zenoh
 
     from pi_thimble import zenoh_config
     from pi_thimble.links.zenoh_link import ZenohLink
     from pi_thimble.service_setup import zenoh_section as _zenoh_section
+    from pi_thimble.zenoh_session import open_session
+
+    def closing_failed(exc: Exception) -> None:
+        log.warning("closing zenoh session: %s", exc)
 
     links: list[Any] = []
-    sessions: list[Any] = []
     first = rig.shared
-    try:
-        for i, lc in enumerate(first.links):
-            assert isinstance(lc, ZenohLinkConfig)  # rig.py refuses others with several
-            section = {**_zenoh_section(lc), **zenoh_config.device_section(lc, first.device.id)}
-            zc = zenoh_config.config_from(args if i == 0 else None, section)
-            if lc.security == "mtls" and lc.acl.enabled:
-                zc.insert_json5("access_control", json.dumps(_rig_acl(rig, lc)))
-            try:
-                session = zenoh.open(zc)
-            except zenoh.ZError as exc:
-                raise ThimbleError(f"zenoh session of links[{i}] could not open: {exc}") \
-                    from exc
-            sessions.append(session)
-            for svc in services:
-                link = ZenohLink(session, prefix=lc.prefix, role="device",
-                                 device_id=svc.device_id)
-                svc.attach(link)
-                links.append(link)
-    except BaseException:
-        for link in links:
-            link.close()
-        for s in sessions:
-            s.close()
-        raise
-    return links, sessions
+    with contextlib.ExitStack() as sessions:
+        try:
+            for i, lc in enumerate(first.links):
+                assert isinstance(lc, ZenohLinkConfig)  # rig.py refuses others with several
+                section = {**_zenoh_section(lc),
+                           **zenoh_config.device_section(lc, first.device.id)}
+                zc = zenoh_config.config_from(args if i == 0 else None, section)
+                if lc.security == "mtls" and lc.acl.enabled:
+                    zc.insert_json5("access_control", json.dumps(_rig_acl(rig, lc)))
+                try:
+                    session = sessions.enter_context(
+                        open_session(zc, on_close_error=closing_failed))
+                except zenoh.ZError as exc:
+                    raise ThimbleError(f"zenoh session of links[{i}] could not open: {exc}") \
+                        from exc
+                for svc in services:
+                    link = ZenohLink(session, prefix=lc.prefix, role="device",
+                                     device_id=svc.device_id)
+                    svc.attach(link)
+                    links.append(link)
+            yield links
+        finally:
+            for link in links:
+                link.close()
 
 
 # ----------------------------------------------------------------------------- run
@@ -352,37 +343,33 @@ def run_rig(rig: Rig, args: argparse.Namespace | None, *, duration: float | None
 
     cals = [_load_calibration(c) for c in rig.thimbles]
     hw = open_rig_hardware(rig)
-    links: list[Any] = []
-    sessions: list[Any] = []
     guards: list[Any] = []
     try:
         multi = MultiService(rig, hw, cals)
-        links, sessions = open_rig_links(rig, args, multi.services)
-        for svc in multi.services:  # each thimble: its links on every session
-            guards.extend(IdGuard.attach_all(
-                [lk for lk in links if lk.device_id == svc.device_id], svc))
-        names = ", ".join(f"{s.device_id} ({s.cfg.device.name})" for s in multi.services)
-        status = (f"{len(multi.services)} thimbles {names} at {rig.shared.rates.loop_hz:g} Hz, "
-                  f"hardware {rig.shared.hardware.backend}")
-        if notifier is not None and notifier.enabled:
-            _systemd_hooks(multi, notifier, status)
-        if install_signals:
-            install_stop_signals(multi.request_stop, _stopping)
-        log.info("pi-thimble %s: %s, links %s", __version__, status,
-                 ", ".join(sorted({link.describe() for link in links})))
-        run_loop_thread(lambda: multi.run(duration=duration))
-        return multi
-    finally:
-        _stopping("shutdown")
-        for g in guards:
-            g.close()
-        for link in links:
-            link.close()
-        for s in sessions:
+        with rig_links(rig, args, multi.services) as links:
             try:
-                s.close()
-            except Exception as exc:  # noqa: BLE001 - closing
-                log.warning("closing zenoh session: %s", exc)
+                for svc in multi.services:  # each thimble: its links on every session
+                    guards.extend(IdGuard.attach_all(
+                        [lk for lk in links if lk.device_id == svc.device_id], svc))
+                names = ", ".join(f"{s.device_id} ({s.cfg.device.name})"
+                                  for s in multi.services)
+                status = (f"{len(multi.services)} thimbles {names} at "
+                          f"{rig.shared.rates.loop_hz:g} Hz, "
+                          f"hardware {rig.shared.hardware.backend}")
+                if notifier is not None and notifier.enabled:
+                    _systemd_hooks(multi, notifier, status)
+                if install_signals:
+                    install_stop_signals(multi.request_stop, _stopping)
+                log.info("pi-thimble %s: %s, links %s", __version__, status,
+                         ", ".join(sorted({link.describe() for link in links})))
+                run_loop_thread(lambda: multi.run(duration=duration))
+                return multi
+            finally:  # before the links and sessions close
+                _stopping("shutdown")
+                for g in guards:
+                    g.close()
+    finally:
+        _stopping("shutdown")  # (once: a later call does nothing)
         hw.close()
 
 
