@@ -107,8 +107,8 @@ def _to_jsonable_other(obj: Any) -> Any:
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, np.ndarray):
-        if obj.dtype in _FAST_FLOATS and (obj.size == 0 or math.isfinite(float(np.sum(obj)))):
-            return obj.tolist()  # every element finite (a sum of finite floats may overflow)
+        if obj.dtype in _FAST_FLOATS and bool(np.isfinite(obj).all()):
+            return obj.tolist()  # every element finite: nothing to replace by null
         if obj.dtype.kind in "fc":
             return to_jsonable(obj.astype(float).tolist())
         return obj.tolist()

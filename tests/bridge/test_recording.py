@@ -140,7 +140,7 @@ def test_to_jsonable():
         {"m": "ACTIVE", "k": ["ACTIVE", True, 1, "s"]}
     assert to_jsonable(np.array([[1.0, 2.0]], dtype=np.float32)) == [[1.0, 2.0]]
     assert to_jsonable(np.array([1.0, np.nan, -np.inf])) == [1.0, None, None]
-    assert to_jsonable(np.array([1e308, 1e308])) == [1e308, 1e308]  # the sum overflows
+    assert to_jsonable(np.array([1e308, 1e308])) == [1e308, 1e308]
     assert to_jsonable(np.arange(3)) == [0, 1, 2]
 
 
