@@ -241,7 +241,8 @@ class TeleopSession(OperatorTick, ThimbleTick, ControlTick):
         self._n_cmd_sent = 0
         self._n_states = 0
         self._phase = ""
-        self._sigma_lf = math.nan  # load-free σ at the robots [N]
+        self._sigma_src = None  # load-free σ at the robots: none before the first tick
+        self._sigma_val = None
         self._closing = 1.0  # current scale of the closing command
         self._sig_f = math.nan  # σ low-passed at the operator rate [N]
         self._sig_rate = 0.0  # dσ/dt, low-passed [N/s]

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from host.controller.filters import first_order_hold, load_filter_step, ramp_step
-from host.controller.session_state import SessionState, _mapping
+from host.controller.session_state import SessionState
 from host.controller.session_steps import engage_update, squeeze_forces
 from host.controller.team import EvaluatedTeam, TeamObservation
 from host.controller.team_controller import ControlOutput, SubtaskReference
@@ -42,7 +42,8 @@ class ControlTick(SessionState):
         self._out = out
         sq = squeeze_forces(obs.h_m, self.normals)
         self._squeeze = float(np.mean(sq))
-        self._sigma_lf = _mapping().internal_force_load_free(obs.h_m, obs.p, self.n_out)
+        self._sigma_src = (obs.h_m, obs.p)  # σ_lf when asked for (SessionState._sigma_lf)
+        self._sigma_val = None
         eng, self._below = engage_update(self.engaged, self._below, self._squeeze,
                                          cfg.control_dt, cfg.engage_force_n,
                                          cfg.release_force_n, cfg.release_hold_s)

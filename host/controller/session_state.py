@@ -221,7 +221,9 @@ class SessionState:
     engaged: bool
     _squeeze: float  # mean measured squeeze [N]
     _below: float  # time below the release force [s]
-    _sigma_lf: float  # load-free σ at the robots [N]
+    #: the last control tick's measured wrenches and positions, for the load-free σ
+    _sigma_src: tuple[np.ndarray, np.ndarray] | None
+    _sigma_val: float | None  # σ of _sigma_src once asked for
     _h_load: np.ndarray
     _load_w: float
     _load_armed: bool
@@ -231,6 +233,17 @@ class SessionState:
     _stalled: float
     _late_ticks: int
 
+
+    @property
+    def _sigma_lf(self) -> float:
+        """Load-free σ at the robots [N] of the last control tick (NaN before the first),
+        computed when first asked for: the operator, thimble and recording ticks read it at
+        their rates, not every control period."""
+        if self._sigma_val is None:
+            src = self._sigma_src
+            self._sigma_val = (math.nan if src is None else
+                               _mapping().internal_force_load_free(src[0], src[1], self.n_out))
+        return self._sigma_val
     def _event(self, t: float, kind: str, **info: Any) -> None:
         self.events.append((t, kind, info))
         if self.recorder is not None:
