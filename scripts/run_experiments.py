@@ -297,7 +297,8 @@ PARAMS = """## Parameters and where they come from
 | pad torsional friction | 0.003 m | Hertz contact of the soft pad: a = (3 F R / 4 E*)^(1/3) ≈ 5.5 mm at F = 15 N, R = 2 cm, E ≈ 1 MPa (silicone, ν = 0.5); full-slip torsional moment of a Hertz patch (3π/16) μ a F (K. L. Johnson, *Contact Mechanics*, 1985, Ch. 7) → 3e-3 m × F |
 | pad rolling friction | 0.0002 m | hysteresis rolling resistance of a viscoelastic sphere, of the order of (3/16) α a with a loss fraction α ≈ 0.1–0.2 for rubber (Johnson, Ch. 9) → 1.5–2e-4 m |
 | pad contact parameters win | `priority="1"` on the pad | MuJoCo otherwise mixes each friction component by maximum and takes the larger condim; with the priority the pad's own values govern pad–object contacts |
-| object | 0.2 m box, 0.5 kg (robustness 0.25–4 kg), friction (1, 0.02, 0.001) against the table | the object–table contact only matters before lift-off |
+| object | 0.2 m box (N ≤ 4) or upright cylinder 0.2 m across and tall (N ≥ 5), 0.5 kg (robustness 0.25–4 kg), friction (1, 0.02, 0.001) against the table | the object–table contact only matters before lift-off; a box has four faces for the pads, a cylinder one normal per pad |
+| held squeeze per pad | 30 N / N (15 N at N = 2, as in the paper) | the two-arm grasp's total shared by the pads: the same margin against the 0.5 kg object's weight for every N, and the turn of (ii) stays free of the squeeze's drag (see "What limits N = 6 and 8") |
 | contact softness | solref 0.005 s, solimp (0.95, 0.99, 1 mm) | MuJoCo's stiff-contact range; a 15 N squeeze indents ≈ 1 mm |
 | wrist F/T noise (experiments) | white 1.0 N / 0.05 N m per axis, constant bias 1σ 2.0 N / 0.1 N m per arm, seeded | the paper's h^m is the LWR's external-wrench estimate from its joint torques (Sec. IV-A). An assumption: no datasheet figure for that estimate's noise was at hand, so 1 N (and a 2 N bias) is our estimate of its order, deliberately pessimistic; a dedicated wrist F/T sensor would be one to two orders of magnitude better. The (iv) session keeps `SensorNoise()` (0.1 N, 0.05 N bias) |
 | controller gains | D_c = diag(200,200,200,5,5,5), k_c = 500, κ_c = 15, D_r = diag(300,300,300,5,5,5), k_r = 500 | the paper (Sec. IV-A); κ_r = 15, k_ns = 10 are the controller's defaults where the paper is silent |
@@ -308,22 +309,33 @@ PARAMS = """## Parameters and where they come from
 #: because re-running them is beyond a regeneration's CPU budget.
 NOTES_LARGE_N = """## What limits N = 6 and 8
 
-- **(ii) at N = 8: the pads roll about the vertical.** A 2 cm soft pad is close to a point
-  contact: its rolling resistance (2e-4 m) cannot hold its orientation to the object's, and
-  when the team yaws the object the pads roll about their vertical tangent axis instead of
-  turning with it (the paper's grasp map assumes ω_i = ω_o). With more arms more of the team's
-  yaw inertia sits in pads that roll. Measured at N = 8: rolling length 2e-4 m (the default)
-  mean −2.55e-3 rad/s, peak 0.0348 rad/s; 2e-3 m: −2.31e-3 / 0.0333; 0.02 m (a 2 cm patch,
-  not plausible for this pad): −9.0e-4 / 0.0089 — still above the mean's bound. The same
-  mechanism at N = 4 without the joint friction model: mean −8.5e-4, peak 0.0195 (missed);
-  with it −4.65e-4 / 0.0092 (met). What would fix it on real hardware is a pad that holds its
-  orientation to the object (a flat, wider fingertip, or a gripper), not a controller gain.
-- **(iii) at N = 8: the approach jams on the box.** Four of the eight pads meet the box's
-  vertical edges; the eight approaches at 0.05 m/s squeeze the box from all sides before any
-  pad reaches the 30 N impact threshold, tilt it (off the table for moments), and end with
-  one pad carrying nothing for ≈ 0.56 s of the hold and the object turned by ≈ 0.09 rad
-  (target missed). A box is the wrong object for eight pads; the runs are reported as they
-  are.
+- **(ii): the squeeze per pad.** With 15 N on every pad (the two-arm grasp's squeeze), (ii)
+  misses its goals from N = 6 on and the team turns at about half the commanded rate at
+  N = 8 (seed 0: mean −2.55e-3 rad/s, peak 0.0348 rad/s); the lag grows with N F. Measured
+  at N = 8, one 6 s period, one change each: without sensor noise, without the posture
+  stiffness, without joint friction, without the load compensation, with uniform centroid
+  weights, with zero pad torsional and rolling friction: no change (mean −4.1e-3 … −4.4e-3,
+  peak ≈ 0.035); pad rolling friction 0.05 m (a rigid grasp, not plausible for a 2 cm pad):
+  peak 5.9e-3; 5 N per pad: mean −7.7e-4, peak 9.7e-3; four times κ_c and the rotational D_c:
+  peak 0.012, mean −1.7e-3 (missed). So the squeeze on point-contact pads, not the gains, is
+  what the turn fights, and the experiments share the two-arm grasp's 30 N among the N pads
+  (30/N N each, `ExperimentConfig.squeeze_per_pad`), which keeps the grip's margin on the
+  0.5 kg object (N μ F = 30 N against 4.9 N) and meets the goals at N = 6 and 8. A heavier
+  object needs more (the 4 kg robustness run sets 15 N per pad; the heavy-object table uses
+  the default and shows where it stops).
+- **The object for N ≥ 5 is a cylinder.** Six or eight pads on a circle meet a box's four
+  faces obliquely or at its vertical edges; in (iii) at N = 6 two neighbouring pads slid along
+  a face into each other, and at N = 8 one pad carried nothing for 0.56 s of the hold. An
+  upright cylinder of the same 0.2 m diameter is met along its normal by every pad
+  (`sim.team.scene.SceneConfig.shape`; `ExperimentConfig(object_shape="box")` reproduces the
+  box).
+- **(iii): every pad approaches until it touches.** With the first impact ending every
+  approach, pads still in the air at N ≥ 6 were left unloaded; now a pad that feels contact
+  waits (its velocity, and its share of the centroid's, set to zero), and once all touch all
+  approach together until the impact force (2 F, the paper's 30 N at N = 2). N = 2 gives the
+  same figures as before. At N = 8 the pads still bounce at the impact: for 45 ms after it one
+  pad carries less than 0.5 N while the object, squeezed 0.6 mm off its table by the
+  impacts, counts as held: the run fails on that rule, as listed above.
 - **Heavy objects at N = 2: the object turns about the line through the two contacts.** Two
   point contacts hold the object about that line only by their torsional friction
   (3e-3 m × 15 N ≈ 0.045 N m per pad), so from ≈ 2 kg on the lift turns the object by more
@@ -453,8 +465,9 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
     L.append(
         "- Team: N simulated KUKA LWR 4+ arms, torque controlled at 1 kHz over MuJoCo (2 "
         "physics steps of 0.5 ms per control period), bases on a circle of radius 0.73 m.\n"
-        "- Object: a 0.2 m box of 0.5 kg on a small table, held by one spherical pad per arm "
-        "by contact friction only.\n"
+        "- Object: 0.5 kg on a small table, a 0.2 m box for N ≤ 4 and an upright cylinder of "
+        "0.2 m diameter for N ≥ 5 (see below), held by one spherical pad per arm by contact "
+        "friction only.\n"
         "- Sensing: a 6-axis F/T sensor per wrist (MuJoCo force + torque sensors), pad weight "
         "compensated, with noise and a constant bias (below). The controller reads h_m only "
         "after its own tare (the mean over 0.2 s with the pads in free space).\n"
@@ -471,15 +484,18 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
         "sensors; close along the normals at 0.05 m/s until a pad feels contact (tared "
         "squeeze, 20 Hz low-pass, above max(1 N, 5σ of the filtered noise) for 3 ms: "
         "`host.controller.grasp.SqueezeSensing`); ramp the relative set point to the pure "
-        "squeeze of 15 N per pad with the moment preload for N ≥ 3 "
+        "squeeze of F = 30 N / N per pad (15 N at N = 2, 3.75 N at N = 8: see below) with "
+        "the moment preload for N ≥ 3 "
         "(`host.controller.grasp.squeeze_set_point`; the teleoperation session uses the same "
         "preload from the measured squeeze, `MomentPreload`); settle 1.5 s — the grasp is "
         "made; a minimum-jerk cooperative move lifts the object 5 cm and, for (i), moves it "
         "−0.178 m in y; settle 1.5 s, freeze the load estimate, settle 1.5 s; then the paper's "
         "profile.\n"
         "- (iii): pads 5 cm from the object; tare; every end effector approaches at 0.05 m/s "
-        "along its normal until the filtered squeeze reaches 30 N; then a fixed relative set "
-        "point (the contact distance minus the 15 N squeeze depth, with the moment preload) "
+        "along its normal, a pad that feels contact waiting for the others, then all until "
+        "the largest filtered squeeze reaches 2 F (the paper's 30 N at N = 2); then a fixed "
+        "relative set point (the contact distance minus the squeeze depth of F, with the "
+        "moment preload) "
         "holds the grasp while the cooperative subtask lifts the object by 0.178 m in 4 s and "
         "holds it (5 s in all).\n"
         f"- Judged per run (`failures` in its JSON, `FAILED:` lines on stderr): a drop (the "
@@ -488,7 +504,7 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
         f"the object is held off the table; the target (the object's displacement since the "
         f"grasp against the cooperative set point's, ≤ {TARGET_TOL_M} m and "
         f"≤ {TARGET_TOL_RAD} rad); a contact detected before any pad touched; the pads' mean "
-        f"normal force within ±{100 * SQUEEZE_TOL:.0f} % of the 15 N set point and every pad "
+        f"normal force within ±{100 * SQUEEZE_TOL:.0f} % of the set point F and every pad "
         f"≥ {PAD_SHARE_MIN:.2f} of the mean; the paper's goals on the paper's window. The "
         "contact forces are MuJoCo's, taken after each physics step's constraint solve "
         "(`tests/sim/test_contact_forces.py` checks them against the object's momentum "
@@ -531,9 +547,10 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
         "- The friction compensation and the load compensation are not in the paper's "
         "control law; they are what a real controller adds, and the robustness section shows "
         "what happens without the friction model.\n"
-        "- For N = 3, 6 the pads meet the box faces off their normals (the box has four "
-        "faces), and for N = 8 four pads sit on its vertical edges; friction carries the "
-        "difference.\n")
+        "- For N = 3 the pads meet the box faces off their normals (the box has four faces); "
+        "friction carries the difference. For N ≥ 5 the object is a cylinder.\n"
+        "- The squeeze per pad falls with N (30 N / N); the paper, with two arms, squeezed "
+        "with 15 N each.\n")
     path = out / "experiments.md"
     path.write_text("\n".join(L) + "\n")
     return path

@@ -8,7 +8,8 @@
   on 127.0.0.1 with explicit free ports and multicast scouting off;
 - the scripted operator (host.bridge.operators.scripted) performing approach, close, lift,
   carry, place, open, regulating its squeeze from the FSR forces to 12 N;
-- the MuJoCo team of N LWR arms holding a box, the paper's gains, paced to wall time;
+- the MuJoCo team of N LWR arms holding a box (a cylinder for N ≥ 5), the paper's gains,
+  paced to wall time;
 - the session (host.controller.session) records everything into ``<out>/iv_n<N>.mcap``;
   the figures (``iv_n<N>_velocity.png``, ``iv_n<N>_force.png``, like Figs. 9 and 10) and the
   metrics (``iv_n<N>.json``) are computed from that recording (host.controller.session_report).

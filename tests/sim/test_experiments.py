@@ -62,6 +62,18 @@ def test_experiment_iii_short_run_grasps_with_squeeze() -> None:
     assert res["approach_error_peak"] <= 0.1 + 1e-6  # the 0.1 m/s step of the pair
 
 
+def test_experiment_iii_six_arms_load_every_pad() -> None:
+    """With six pads every one approaches until it touches (the first impact does not end the
+    others' approach) and the hold shares the default squeeze, 30 N / 6 = 5 N, evenly."""
+    cfg = ExperimentConfig(name="iii", n_robots=6, duration=1.0)
+    assert cfg.squeeze_per_pad == pytest.approx(5.0) and cfg.impact_force_iii == 10.0
+    res = run_experiment(cfg)
+    assert res["object_shape"] == "cylinder"
+    assert res["object_dropped"] is False and res["pad_contact_lost_s"] == 0.0
+    per_pad = np.asarray(res["pad_force_mean_per_pad"])
+    assert np.all(np.abs(per_pad - 5.0) < 1.5), per_pad
+
+
 def test_goal_check_reads_bounds() -> None:
     ok = {"velocity_error_mean": [0.0, 1e-5, -7e-5], "velocity_error_peak": [0, 1e-3, 1e-3],
           "object_dropped": False, "target_reached": True}

@@ -5,11 +5,12 @@
                      [--duration S] [--record PATH] [--realtime | --no-realtime]
                      [--mode ... --connect ENDPOINT --listen ENDPOINT --zenoh-config FILE]
 
-The robot team is the simulated MuJoCo team (N LWR arms around a box). Thimbles are Zenoh
-devices (``pi-thimble run`` on the Pi, or a bridge for a serial/CAN thimble); without
-``--connect/--listen/--zenoh-config`` the host connects to the device service's default
-endpoint. ``--emulated-thimbles`` starts emulated device services on this machine instead
-(as ``thimble-host demo`` does). The session is described in docs/session.md.
+The robot team is the simulated MuJoCo team (N LWR arms around a box, or a cylinder for
+N ≥ 5). Thimbles are Zenoh devices (``pi-thimble run`` on the Pi, or a bridge for a
+serial/CAN thimble); without ``--connect/--listen/--zenoh-config`` the host connects to the
+device service's default endpoint. ``--emulated-thimbles`` starts emulated device services
+on this machine instead (as ``thimble-host demo`` does). The session is described in
+docs/session.md.
 """
 
 from __future__ import annotations
