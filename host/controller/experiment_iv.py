@@ -166,7 +166,8 @@ def run_pick_and_place(n_robots: int = 2, out_dir: Path = Path("out/experiments"
                                             "operator_freezes", "feedback_lost",
                                             "thimble_commands_sent", "s_d", "rendering",
                                             "device_safe_s", "rendering_saturated_s",
-                                            "stalled_s", "late_ticks", "commands_kept_alive")
+                                            "stalled_s", "late_ticks", "commands_kept_alive",
+                                            "loop_busy")
                     if k in summary}
     rtf = summary.get("realtime_factor")
     m["realtime_kept"] = bool(rtf is not None and rtf >= REALTIME_MIN) if realtime else None
@@ -250,8 +251,11 @@ def failures(m: dict[str, Any]) -> list[str]:
         out.append(f"uneven grasp: the smallest pad's mean squeeze is {share:.2f} of the mean "
                    f"(allowed ≥ {PAD_SHARE_MIN:.2f}; pads {m['pad_force_mean_per_pad']})")
     if m.get("realtime_kept") is False:
+        busy = m["session"].get("loop_busy") or {}
         out.append(f"real time lost: real-time factor {m['session'].get('realtime_factor')} "
-                   f"(allowed ≥ {REALTIME_MIN})")
+                   f"(allowed ≥ {REALTIME_MIN}; the loop was busy {busy.get('duty')} of each "
+                   f"period on average, {busy.get('p99_ms')} ms p99 of "
+                   f"{busy.get('period_ms')} ms)")
     for k, ok in m.get("goals", {}).items():
         if not ok:
             out.append(f"goal {k} missed")

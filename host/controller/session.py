@@ -13,13 +13,16 @@ t):
   feed the FSR forces back to the operator, the backward mapping (31)–(32) of the latest
   measured internal wrench, the thimble mapping (α, β, d) and one command per thimble.
 
-Pacing: with ``realtime`` the loop sleeps so that t follows the wall clock; when the machine
-stalls it (a busy host), t falls behind and the session goes on at the wall clock's rate from
-where it is — it never runs faster than real time to catch up, because the thimbles regulate
-in wall time and a session catching up would see their response (and the operator's feedback)
-slowed by the catch-up factor. The stalls are reported (``max_lag_s``: the longest,
-``stalled_s``: their sum, ``late_ticks``: stalls above 50 ms); without ``realtime`` the loop
-runs as fast as it can.
+Pacing: with ``realtime`` the loop sleeps so that t follows the wall clock. A lag of up to
+``jitter_s`` (one operator period, 10 ms) is jitter: the next periods run without sleeping
+until t has caught up. When the machine stalls the loop longer (a busy host), t falls behind
+and the session goes on at the wall clock's rate from where it is — it does not run faster
+than real time to make up a stall, because the thimbles regulate in wall time and a session
+catching up would see their response (and the operator's feedback) slowed by the catch-up
+factor. The stalls are reported (``max_lag_s``: the longest lag, ``stalled_s``: the time not
+made up, ``late_ticks``: stalls above 50 ms), and ``loop_busy`` says how much of each operator
+period the loop worked (p50 / p99 / max [ms], ``duty`` the mean share: above 1 this machine
+cannot keep real time); without ``realtime`` the loop runs as fast as it can.
 
 Safety (docs/device.md, docs/session.md): operator stale or untracked → the object reference is
 frozen (v_c^d = 0, v_r^d = 0: the grasp is kept) until fresh input returns (the velocity estimate
@@ -103,6 +106,7 @@ from host.controller.session_steps import (
     engage_update,
     finger_velocities,
     operator_status,
+    pace,
     pad_offset,
     squeeze_forces,
     thimble_frames,
@@ -112,6 +116,20 @@ from host.controller.team import EvaluatedTeam, RobotTeam
 from host.controller.team_controller import TeamController
 
 log = logging.getLogger(LOGGER)
+
+
+def _busy_figures(busy: list[float], period_s: float) -> dict[str, float]:
+    """How much of each pacing period the loop worked: p50 / p99 / max [ms] and the mean share
+    of the period (``duty``; above 1 the loop cannot keep real time on this machine)."""
+    if not busy:
+        return {"p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan, "duty": math.nan,
+                "periods": 0, "period_ms": 1e3 * period_s}
+    b = np.asarray(busy) * 1e3
+    p50, p99 = np.percentile(b, [50, 99])
+    return {"p50_ms": round(float(p50), 3), "p99_ms": round(float(p99), 3),
+            "max_ms": round(float(b.max()), 3),
+            "duty": round(float(b.mean()) / (1e3 * period_s), 3), "periods": int(b.size),
+            "period_ms": round(1e3 * period_s, 3)}
 
 __all__ = [
     "SessionConfig", "TeleopSession", "Butterworth", "butter_sos", "sos_step",
@@ -238,6 +256,8 @@ class TeleopSession(OperatorTick, ThimbleTick, ControlTick):
         self._lag_max = 0.0
         self._stalled = 0.0
         self._late_ticks = 0
+        self._busy = []
+        self._busy_t0 = math.nan
         self._n_cmd_sent = 0
         self._n_states = 0
         self._phase = ""
@@ -301,6 +321,7 @@ class TeleopSession(OperatorTick, ThimbleTick, ControlTick):
         self._div_th = cfg.divider(cfg.thimble_rate_hz)
         self._div_rec = cfg.divider(cfg.record_hz)
         self._wall0 = time.perf_counter()
+        self._busy_t0 = self._wall0
         self._pace0 = self._wall0  # the pacing origin: moved on by stalls (module doc)
         if self._keeper is not None:
             self._keeper.start()
@@ -341,20 +362,24 @@ class TeleopSession(OperatorTick, ThimbleTick, ControlTick):
         on from here (module doc); the progress callback at its rate."""
         cfg = self.cfg
         now_w = time.perf_counter()
+        self._busy.append(now_w - self._busy_t0)  # this period's work, sleep excluded
         wall = now_w - self._wall0
         lag = now_w - self._pace0 - t
         if cfg.realtime:
-            if lag < 0:
-                time.sleep(-lag)
-            else:  # a stall: go on at real-time rate from here (module doc)
+            sleep_s, stall_s = pace(lag, cfg.jitter_s)
+            if sleep_s > 0:
+                time.sleep(sleep_s)
+            else:
                 self._lag_max = max(self._lag_max, lag)
-                self._stalled += lag
-                self._pace0 += lag
-                if lag > 0.05:
+            if stall_s > 0:  # go on at real-time rate from here (module doc)
+                self._stalled += stall_s
+                self._pace0 += stall_s
+                if stall_s > 0.05:
                     self._late_ticks += 1
         if self.progress is not None and wall - self._last_prog >= 1.0 / cfg.progress_hz:
             self._last_prog = wall
             self.progress(self._progress(t, wall))
+        self._busy_t0 = time.perf_counter()
 
     def _finish(self, t: float) -> None:
         """Stop the keep-alive; the summary, kept and recorded."""
@@ -394,6 +419,8 @@ class TeleopSession(OperatorTick, ThimbleTick, ControlTick):
             "realtime_factor": round(t / wall, 3) if wall > 0 else math.nan,
             "max_lag_s": round(self._lag_max, 4), "late_ticks": self._late_ticks,
             "stalled_s": round(self._stalled, 3),
+            "loop_busy": _busy_figures(self._busy, self.cfg.divider(self.cfg.operator_rate_hz)
+                                       * self.cfg.control_dt),
             "n_robots": self.n, "operator": self.operator.describe(),
             "operator_freezes": self.watch.freezes,
             "operator_frozen_time_s": round(self.watch.frozen_time, 3),

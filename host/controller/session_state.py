@@ -53,6 +53,9 @@ class SessionConfig:
     thimble_stale_s: float = 0.15  # thimble state older than this → feedback lost [s]
     thimble_ttl_s: float = COMMAND_TTL_S  # command time-to-live [s]
     realtime: bool = True  # pace t to the wall clock
+    #: with ``realtime``: a lag behind the wall clock up to this is jitter, made up in the
+    #: next periods; a longer one is a stall, not made up (module doc of host.controller.session)
+    jitter_s: float = 0.01
     duration_s: float | None = None  # stop at t = duration (None: operator done + settle)
     settle_s: float = 1.0  # run on after the operator says it is done [s]
     max_duration_s: float = 120.0  # hard stop [s]
@@ -232,6 +235,8 @@ class SessionState:
     _lag_max: float
     _stalled: float
     _late_ticks: int
+    _busy: list[float]  # compute time of each pacing period (operator period) [s]
+    _busy_t0: float  # when the current pacing period's work began (wall) [s]
 
 
     @property

@@ -13,8 +13,18 @@ import numpy as np
 from host.bridge.operators.base import OperatorSample, is_stale
 
 __all__ = ["finger_velocities", "engage_update", "squeeze_forces", "thimble_frames",
-           "pad_offset", "OperatorWatch", "operator_status"]
+           "pad_offset", "OperatorWatch", "operator_status", "pace"]
 
+
+
+def pace(lag_s: float, jitter_s: float) -> tuple[float, float]:
+    """The pacing decision at an operator tick for a lag ``lag_s`` of session time behind the
+    wall clock (negative: ahead): (sleep [s], stall [s]). Ahead: sleep the difference. Behind by
+    up to ``jitter_s``: neither (the next periods make it up). Behind by more: a stall of the
+    whole lag, which the caller does not make up (it moves its pacing origin by it)."""
+    if lag_s < 0:
+        return -lag_s, 0.0
+    return 0.0, (lag_s if lag_s > jitter_s else 0.0)
 
 
 def finger_velocities(prev: OperatorSample | None, cur: OperatorSample) -> np.ndarray | None:

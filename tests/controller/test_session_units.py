@@ -317,3 +317,13 @@ def test_thimble_service_helpers(tmp_path) -> None:
     assert cfg.device.id == 2 and cfg.hardware.backend == "emulated"
     with pytest.raises(RuntimeError, match="unique"):
         ThimbleServices([ThimbleSpec("a", 1), ThimbleSpec("a", 2)])
+
+
+def test_pacing_makes_up_jitter_and_not_stalls() -> None:
+    from host.controller.session_steps import pace
+
+    assert pace(-0.004, 0.01) == (0.004, 0.0)  # ahead: sleep
+    assert pace(0.006, 0.01) == (0.0, 0.0)  # jitter: the next periods make it up
+    assert pace(0.0, 0.01) == (0.0, 0.0)
+    assert pace(0.03, 0.01) == (0.0, 0.03)  # a stall: the whole lag, not made up
+    assert pace(0.005, 0.0) == (0.0, 0.005)  # no jitter budget: every lag is a stall
