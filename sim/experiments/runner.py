@@ -62,9 +62,7 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import mujoco
 import numpy as np
@@ -73,7 +71,6 @@ from host.controller import quaternion as quat
 from host.controller.team_controller import (
     ControlOutput,
     FrictionCompensation,
-    Gains,
     LoadCompensation,
     ReferenceIntegrator,
     SqueezeSensing,
@@ -84,183 +81,35 @@ from host.controller.team_controller import (
     squeeze_pattern,
     squeeze_set_point,
 )
-from sim.experiments import figures, metrics
-from sim.team.errors import TeamSimError
-from sim.team.lwr import ArmParams
+from sim.experiments import figures
+from sim.experiments.config import (  # the configuration, re-exported for the runner's users
+    A_I,
+    EXPERIMENTS,
+    F_I,
+    FT_NOISE,
+    GOALS,
+    PAD_MIN_FORCE,
+    PAD_SHARE_MIN,
+    PAPER,
+    PHASE_MOVE,
+    PHASE_WINDOW,
+    SQUEEZE_TOL,
+    TARGET_TOL_M,
+    TARGET_TOL_RAD,
+    TOTAL_SQUEEZE,
+    WINDOWS,
+    ExperimentConfig,
+    ExperimentError,
+    min_jerk,
+    profile_i,
+    profile_ii,
+    profile_iii_manip,
+)
+from sim.experiments.judge import failures, figure_series, goal_check, measure
 from sim.team.mujoco_team import MujocoTeam, SensorNoise
 from sim.team.scene import SceneConfig, build_scene
 
 log = logging.getLogger(__name__)
-
-EXPERIMENTS = ("i", "ii", "iii")
-#: (iii): the impact error is taken from the first contact to this long after the latch [s].
-IMPACT_WINDOW = 0.2
-#: Phases of the recorded series: the paper's window (the profile of Sec. IV-A applied, or for
-#: (iii) the manipulation phase), and the rest of the run after the grasp (lift-off, the
-#: prelude move, the settles). (iii) also records its approach (−1) and impact (0).
-PHASE_WINDOW, PHASE_MOVE = 1, 2
-#: Where the paper defines each window (Sec. IV-A, the experiment list; Sec. IV-B).
-WINDOWS = {
-    "i": "the motion v_c^d = a sin(2π f t) itself, from its start to its end ('(i) ... by "
-         "applying v_c^d = a sin(2π f t)'; 'the spike in error ... at the start and ... at "
-         "the end of the motion'): one period of the y component, 16 s",
-    "ii": "the rotation ω_z^d = a sin(2π f t) itself ('(ii) ... by applying angular "
-          "velocities ω_z^d = a sin(2π f t)'): two periods, 12 s",
-    "iii": "the approach ('v_r,y^d = ±0.05 m/s ... during the approach phase') and the "
-           "manipulation phase ('After an impact force of 30 N is detected the manipulation "
-           "phase starts and a fixed set point distance is commanded'): the lift, 5 s",
-}
-#: The object is where it was sent when its displacement since the grasp is within these of
-#: the cooperative set point's displacement (position [m], rotation [rad]).
-TARGET_TOL_M, TARGET_TOL_RAD = 0.02, 0.05
-#: A pad carrying less than this normal force [N] while the object is held off its support
-#: has lost contact (the drop rule's threshold).
-PAD_MIN_FORCE = 0.5
-#: The held squeeze of all pads together by default [N] (ExperimentConfig.squeeze_per_pad).
-TOTAL_SQUEEZE = 30.0
-#: The pads' mean normal force while held is within this share of the squeeze set point, and
-#: every pad carries at least PAD_SHARE_MIN of the mean.
-SQUEEZE_TOL, PAD_SHARE_MIN = 0.25, 1.0 / 3.0
-#: The paper's numbers (Sec. IV-B), for the side-by-side table.
-PAPER = {
-    "i": {"velocity_error_mean": [None, 2.3e-5, 8.0e-5],
-          "velocity_error_peak_start": [None, 5.2e-3, 4.4e-3],
-          "velocity_error_peak_end": [None, 3.8e-3, -4.8e-3]},
-    "ii": {"angular_velocity_error_mean": -8.0481e-4, "angular_velocity_error_peak": 0.017},
-    "iii": {"approach_overshoot": 3.2e-2, "impact_error_peak": 5.3e-2,
-            "manipulation_error_mean": 2.6e-3},
-}
-#: The goals: bounds on the magnitudes of the paper's Sec. IV-B figures.
-GOALS: dict[str, dict[str, Any]] = {
-    "i": {"velocity_error_mean": [None, 2.3e-5, 8.0e-5],
-          "velocity_error_peak": [None, 5.2e-3, 4.4e-3]},
-    "ii": {"angular_velocity_error_mean": 8.05e-4, "angular_velocity_error_peak": 0.017},
-    "iii": {"manipulation_error_mean": 2.6e-3},
-}
-
-
-#: Wrist F/T imperfections of the experiments (1σ white noise per axis and 1σ of each arm's
-#: constant bias): the order of the LWR's joint-torque based external wrench estimate that the
-#: paper's h^m is (Sec. IV-A); see docs/experiments.md.
-FT_NOISE = SensorNoise(force_std=1.0, torque_std=0.05, force_bias=2.0, torque_bias=0.1)
-
-
-class ExperimentError(TeamSimError):
-    """An experiment could not run as specified."""
-
-
-@dataclass(frozen=True)
-class ExperimentConfig:
-    """One run (SI units)."""
-
-    name: str = "i"  # "i", "ii" or "iii"
-    n_robots: int = 2  # N, 2..8
-    seed: int = 0  # sensor noise seed
-    noise: bool = True  # wrist F/T noise and bias on (``ft_noise``)
-    ft_noise: SensorNoise = field(default_factory=lambda: FT_NOISE)  # when ``noise`` is on
-    duration: float | None = None  # measured phase [s]; None: 16 (i), 12 (ii), 5 (iii)
-    viewer: bool = False  # open the MuJoCo viewer if a display exists
-    gains: Gains = field(default_factory=Gains)
-    arm: ArmParams = field(default_factory=ArmParams)  # arm dynamics (friction, damping, pad)
-    object_mass: float = 0.5  # [kg]
-    timestep: float = 0.0005  # physics step [s] (2 per 1 ms control period)
-    gap: float = 0.01  # pad → object at home for (i), (ii) [m]
-    gap_iii: float = 0.05  # pad → object at home for (iii) [m]
-    close_speed: float = 0.05  # pad closing speed along n̂ [m/s]
-    contact_force: float = 1.0  # smallest filtered, tared squeeze that counts as contact [N]
-    tare_time: float = 0.2  # free-space F/T tare before closing [s]
-    load_compensation: bool = True  # feed the measured object load forward (LoadCompensation)
-    load_cutoff_hz: float = 2.0  # its low-pass while it identifies the load [Hz]
-    #: joint friction compensation: the share of the arm's true Coulomb and viscous friction
-    #: the controller's identified model has (0: off; see host.controller.friction)
-    friction_identified: float = 0.8
-    #: "box", "cylinder", or None: the scene's default (box for N ≤ 4, cylinder for N ≥ 5;
-    #: ``sim.team.scene.SceneConfig.shape``)
-    object_shape: str | None = None
-    #: held squeeze per pad [N]; None: the two-arm grasp's 30 N in all shared by the N pads,
-    #: 30/N (15 N at N = 2 as in the paper; see ``squeeze_per_pad``)
-    squeeze: float | None = None
-    squeeze_ramp: float = 0.3  # time to ramp the squeeze set point [s]
-    #: (iii): squeeze that ends the approach [N]; None: twice the held squeeze (the paper's
-    #: 30 N for 15 N at N = 2)
-    impact_force: float | None = None
-    lift: float = 0.05  # prelude lift [m]
-    prelude: float = 2.5  # prelude move duration [s]
-    settle: float = 1.5  # pause after the grasp and after the prelude [s]
-
-    def __post_init__(self) -> None:
-        if self.name not in EXPERIMENTS:
-            raise ExperimentError(f"name={self.name!r}: allowed {EXPERIMENTS}")
-        if not 2 <= self.n_robots <= 8:
-            raise ExperimentError(f"n_robots={self.n_robots}: allowed 2..8")
-        if self.duration is not None and not self.duration > 0:
-            raise ExperimentError(f"duration={self.duration}: allowed > 0 s")
-
-    @property
-    def squeeze_per_pad(self) -> float:
-        """The held squeeze per pad [N]: ``squeeze``, or TOTAL_SQUEEZE / N. Shared this way the
-        grip's margin against the object's weight stays the two-arm grasp's (N μ F = 30 μ N),
-        and so does the squeeze's effect on turning the team: measured in (ii), the lag of a
-        turn grows with N F (at N = 8, 15 N per pad turns the team at half the commanded rate;
-        3.75 N meets the paper's goals), which a rigid grasp would not show (pad rolling
-        friction 0.05 m instead of 2e-4 m removes it); see docs/experiments.md."""
-        return TOTAL_SQUEEZE / self.n_robots if self.squeeze is None else float(self.squeeze)
-
-    @property
-    def impact_force_iii(self) -> float:
-        """(iii): the squeeze that ends the approach [N]."""
-        return 2.0 * self.squeeze_per_pad if self.impact_force is None else float(
-            self.impact_force)
-
-    @property
-    def measured_duration(self) -> float:
-        if self.duration is not None:
-            return float(self.duration)
-        return {"i": 16.0, "ii": 12.0, "iii": 5.0}[self.name]
-
-
-# ---------------------------------------------------------------------- profiles (pure)
-A_I = np.array([0.0, 0.07, 0.07])  # [m/s]
-F_I = np.array([0.0, 1.0 / 16.0, 1.0 / 8.0])  # [Hz]
-A_II, F_II = -0.07, 1.0 / 6.0  # [rad/s], [Hz]
-
-
-def profile_i(t: float) -> tuple[np.ndarray, np.ndarray]:
-    """(v_c^d, v̇_c^d) of experiment (i) at t [s]: (6,), (6,)."""
-    w = 2 * math.pi * F_I
-    v, a = np.zeros(6), np.zeros(6)
-    v[:3] = A_I * np.sin(w * t)
-    a[:3] = A_I * w * np.cos(w * t)
-    return v, a
-
-
-def profile_ii(t: float) -> tuple[np.ndarray, np.ndarray]:
-    """(v_c^d, v̇_c^d) of experiment (ii) at t [s]: ω_z = −0.07 sin(2π t/6)."""
-    w = 2 * math.pi * F_II
-    v, a = np.zeros(6), np.zeros(6)
-    v[5] = A_II * math.sin(w * t)
-    a[5] = A_II * w * math.cos(w * t)
-    return v, a
-
-
-def profile_iii_manip(t: float) -> tuple[np.ndarray, np.ndarray]:
-    """(v_c^d, v̇_c^d) of the manipulation in (iii): a 4 s lift (z), then hold."""
-    v, a = np.zeros(6), np.zeros(6)
-    if 0.0 <= t < 4.0:
-        w = 2 * math.pi / 8.0
-        v[2] = 0.07 * math.sin(w * t)
-        a[2] = 0.07 * w * math.cos(w * t)
-    return v, a
-
-
-def min_jerk(t: float, T: float, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Velocity and acceleration of a minimum-jerk move by ``delta`` in T [s] at t [s]."""
-    if t <= 0.0 or t >= T:
-        return np.zeros_like(delta), np.zeros_like(delta)
-    s = t / T
-    return (delta / T * (30 * s**2 - 60 * s**3 + 30 * s**4),
-            delta / T**2 * (60 * s - 180 * s**2 + 120 * s**3))
-
 
 # ---------------------------------------------------------------------- the loop
 class _Recorder:
@@ -592,7 +441,7 @@ def run_experiment(cfg: ExperimentConfig, out_dir: Path | str | None = None,
         raise ExperimentError(f"({cfg.name}): nothing was recorded (the run ended before it "
                               "reached its measured phase)")
     s["t"] = s["t"] - run.t_window0
-    res = _metrics(cfg, s, run.dt)
+    res = measure(cfg, s, run.dt)
     e_p, e_r = run.target_error()
     res["target_error_m"] = e_p
     res["target_error_rad"] = e_r
@@ -617,7 +466,7 @@ def run_experiment(cfg: ExperimentConfig, out_dir: Path | str | None = None,
                  "iii": "Experiment (iii): relative approach and hold"}[cfg.name]
         title += f" — N = {cfg.n_robots}, noise {'on' if cfg.noise else 'off'}"
         fig = {"i": figures.figure_i, "ii": figures.figure_ii, "iii": figures.figure_iii}
-        res["figure"] = str(fig[cfg.name](_fig_series(cfg, s), path, title))
+        res["figure"] = str(fig[cfg.name](figure_series(cfg, s), path, title))
     res["goals"] = goal_check(cfg.name, res)
     res["failures"] = failures(cfg.name, res)
     res["ok"] = not res["failures"]
@@ -677,129 +526,8 @@ def _run_iii(run: _Run) -> None:
     run.rec_phase = None
 
 
-def _metrics(cfg: ExperimentConfig, s: dict[str, np.ndarray], dt: float) -> dict:
-    """The paper's metrics on its window, the same on the whole run after the grasp
-    (``*_whole_run``), and the grasp's health (drop, pads' contact, slip)."""
-    held = s["held"].astype(bool)
-    ph = s["phase"]
-    win = ph == PHASE_WINDOW
-    whole = held  # every sample after the grasp was made
-    on_sup = s["on_support"].astype(bool)
-    dropped = metrics.object_dropped(held, s["obj_z"], s["obj_offset"], s["pad_force"], on_sup,
-                                     dt, min_force=PAD_MIN_FORCE)
-    res: dict = {"paper_window": WINDOWS[cfg.name],
-                 "paper_window_s": float(np.count_nonzero(win) * dt),
-                 "whole_run_s": float(np.count_nonzero(whole | (ph <= 0)) * dt)}
-    if cfg.name == "i":
-        e = s["v_c"][:, :3] - s["v_c_d"][:, :3]
-        res.update(metrics.experiment_i(s["t"][win], e[win], s["e_vr"][win],
-                                        cfg.measured_duration))
-        w = metrics.experiment_i(s["t"][whole], e[whole], s["e_vr"][whole], cfg.measured_duration)
-        for k in ("velocity_error_mean", "velocity_error_rms", "velocity_error_peak",
-                  "relative_velocity_error_rms"):
-            res[f"{k}_whole_run"] = w[k]
-        eo = s["v_obj"][:, :3] - s["v_c_d"][:, :3]
-        res["object_velocity_error_rms"] = metrics.rms(eo[win]).tolist()
-        res["object_velocity_error_rms_whole_run"] = metrics.rms(eo[whole]).tolist()
-    elif cfg.name == "ii":
-        e = s["v_c"][:, 5] - s["v_c_d"][:, 5]
-        res.update(metrics.experiment_ii(e[win], s["e_vr"][win]))
-        w = metrics.experiment_ii(e[whole], s["e_vr"][whole])
-        for k in w:
-            res[f"{k}_whole_run"] = w[k]
-        first = win & (s["t"] <= 1.0 / F_II + 1e-9)
-        res["angular_velocity_error_mean_first_period"] = float(np.mean(e[first]))
-        eo = (s["v_obj"][:, 5] - s["v_c_d"][:, 5])[:, None]
-        res["object_angular_velocity_error_rms"] = float(metrics.rms(eo[win])[0])
-        res["object_angular_velocity_error_rms_whole_run"] = float(metrics.rms(eo[whole])[0])
-    else:
-        e = s["v_r"] - s["v_r_d"]  # (T, N−1) along the pair lines
-        t_latch = float(s["t"][win][0]) if np.any(win) else np.inf
-        impact = (ph == 0) | (win & (s["t"] <= t_latch + IMPACT_WINDOW))
-        res.update(metrics.experiment_iii(e[ph < 0], s["v_r_d"][ph < 0], e[impact],
-                                          e[win], s["squeeze"][win]))
-        res["pad_force_mean"] = float(np.mean(s["pad_force"][win]))
-        # the whole run: approach, impact and manipulation without the impact window cut out
-        res["relative_velocity_error_peak_whole_run"] = float(np.max(np.abs(e)))
-        res["manipulation_error_mean_whole_run"] = float(np.mean(np.abs(e[ph >= 0])))
-    res["joint_limit_margin_min_rad"] = float(np.min(s["margin"]))
-    res["object_dropped"] = bool(dropped)
-    res["max_object_slip_m"] = float(np.max(s["obj_offset"][held])) if np.any(held) else 0.0
-    # the pads while the object is held off its support: per pad, the mean normal force and
-    # the time below PAD_MIN_FORCE
-    air = held & ~on_sup
-    pf = s["pad_force"]
-    if np.any(air):
-        res["pad_force_mean_per_pad"] = np.mean(pf[air], axis=0).tolist()
-        res["pad_force_min_held"] = float(np.min(pf[air]))
-        res["pad_contact_lost_s"] = float(np.count_nonzero(np.any(pf[air] < PAD_MIN_FORCE,
-                                                                  axis=1)) * dt)
-    else:
-        res["pad_force_mean_per_pad"] = [math.nan] * pf.shape[1]
-        res["pad_force_min_held"] = math.nan
-        res["pad_contact_lost_s"] = 0.0
-    return res
-
-
-def failures(name: str, res: dict) -> list[str]:
-    """Everything that went wrong in a run, one sentence each (empty: nothing did)."""
-    out = []
-    if res.get("object_dropped"):
-        out.append("the object was dropped")
-    if res.get("pad_contact_lost_s", 0.0) > 0.0:
-        out.append(f"a pad lost contact while holding the object off the table for "
-                   f"{res['pad_contact_lost_s']:.3f} s (normal force < {PAD_MIN_FORCE} N; "
-                   f"smallest {res['pad_force_min_held']:.2f} N)")
-    if res.get("contact_detected_on_touch") is False:
-        out.append("contact was detected before any pad touched the object (sensor noise)")
-    per = res.get("pad_force_mean_per_pad")
-    f_set = res.get("squeeze_set_n")
-    if per and f_set and all(math.isfinite(x) for x in per):
-        mean = float(np.mean(per))
-        if abs(mean - f_set) > SQUEEZE_TOL * f_set:
-            out.append(f"squeeze off: the pads' mean normal force is {mean:.1f} N, set "
-                       f"{f_set:.1f} N (allowed ±{100 * SQUEEZE_TOL:.0f} %)")
-        if min(per) < PAD_SHARE_MIN * mean:
-            out.append(f"uneven grasp: the smallest pad's mean normal force {min(per):.1f} N "
-                       f"is below {PAD_SHARE_MIN:.2f} of the mean {mean:.1f} N")
-    if not res.get("target_reached", False):
-        out.append(f"target missed: the object ended {res.get('target_error_m', math.nan):.3f} m"
-                   f" / {res.get('target_error_rad', math.nan):.3f} rad from where it was sent "
-                   f"(allowed {TARGET_TOL_M} m / {TARGET_TOL_RAD} rad)")
-    for k, ok in goal_check(name, res).items():
-        if not ok and k not in ("no_drop", "target_reached"):
-            yz = isinstance(res.get(k), list)
-            out.append(f"goal {k} missed: {res.get(k)} (bound {GOALS[name][k]})"
-                       if not yz else f"goal {k} missed: {[f'{x:.3g}' for x in res[k]]} "
-                       f"(bound {GOALS[name][k]})")
-    return out
-
-
-def _fig_series(cfg: ExperimentConfig, s: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    win = s["phase"] == PHASE_WINDOW
-    if cfg.name == "i":
-        return {"t": s["t"], "v_c": s["v_c"][:, :3], "v_c_d": s["v_c_d"][:, :3], "window": win}
-    if cfg.name == "ii":
-        return {"t": s["t"], "w_c": s["v_c"][:, 5], "w_c_d": s["v_c_d"][:, 5], "window": win}
-    return {"t": s["t"], "v_r": s["v_r"][:, 0], "v_r_d": s["v_r_d"][:, 0],
-            "phase": s["phase"], "squeeze": s["squeeze"]}
-
-
-def goal_check(name: str, res: dict) -> dict[str, bool]:
-    """Which of the goals (:data:`GOALS`) a result meets (name → met)."""
-    out = {}
-    for key, bound in GOALS[name].items():
-        val = res[key]
-        if isinstance(bound, list):
-            out[key] = all(b is None or abs(v) <= b for v, b in zip(val, bound, strict=True))
-        else:
-            out[key] = abs(val) <= bound
-    out["no_drop"] = not res["object_dropped"]
-    out["target_reached"] = bool(res.get("target_reached", False))
-    return out
-
-
 __all__ = ["ExperimentConfig", "ExperimentError", "run_experiment", "goal_check", "failures",
-           "PAPER", "WINDOWS",
-           "GOALS", "EXPERIMENTS", "profile_i", "profile_ii", "min_jerk", "closing_pattern",
-           "squeeze_pattern", "squeeze_moments", "SubtaskReference"]
+           "PAPER", "WINDOWS", "GOALS", "EXPERIMENTS", "FT_NOISE", "PAD_MIN_FORCE",
+           "PAD_SHARE_MIN", "SQUEEZE_TOL", "TARGET_TOL_M", "TARGET_TOL_RAD", "TOTAL_SQUEEZE",
+           "profile_i", "profile_ii", "profile_iii_manip", "min_jerk", "closing_pattern",
+           "squeeze_pattern", "squeeze_moments", "SubtaskReference", "SensorNoise"]
