@@ -672,120 +672,61 @@ def _step_alive(plan: _Plan, result: DeployResult, say: Printer, n: int) -> None
             f"{alive['protocol_version']}")
 
 
+_PROBE = ('set -e; stage=$(mktemp -d "${{TMPDIR:-/tmp}}/pi-thimble-deploy.XXXXXX"); '
+          'echo "stage=$stage"; echo "user=$(id -un)"; echo "uid=$(id -u)"; '
+          'echo "system=$(uname -sr) $(uname -m)"; '
+          'echo "python=$({python} -c '
+          '\'import sys; print(sys.version.split()[0])\' 2>/dev/null || echo none)"; '
+          'echo "systemd=$(if [ -d /run/systemd/system ]; then echo yes; else echo no; '
+          'fi)"')
+
+
+@dataclass
+class _Staged:
+    """What deploy copies to the target (in its temporary directory)."""
+
+    wheel: Path
+    digest: str
+    extra: list[tuple[str, str]]  # extra wheels: (name, digest)
+    files: list[Path]
+    docs: list[Path]
+    cal_pairs: list[tuple[str, str]]  # calibration files: (name, destination)
+
+    def script(self, opts: DeployOptions, stage: str, creds: bool) -> str:
+        return install_script(opts, stage, self.wheel.name, self.digest, self.extra, creds,
+                              [d.name for d in self.docs], self.cal_pairs)
+
+
 def deploy(opts: DeployOptions, say: Printer = print) -> DeployResult:
     """Run every step (module docstring), printing each; DeployError when one fails."""
     t0 = time.monotonic()
     if opts.init not in INIT_SYSTEMS:
         raise DeployError(f"--init = {opts.init!r} is not allowed; allowed: {INIT_SYSTEMS}")
     n = 6
-
-    # 1. config, before anything else
-    plan = _step_config(opts, say, n)
-    opts, cfg, by_id, creds = plan.opts, plan.cfg, plan.by_id, plan.creds
-    cal_stage, lock, endpoints = plan.cal_stage, plan.lock, plan.endpoints
-    layout = opts.layout
-
+    plan = _step_config(opts, say, n)  # 1. config, before anything else
+    opts, cfg = plan.opts, plan.cfg
     with tempfile.TemporaryDirectory(prefix="thimble-deploy-") as tmpd:
         tmp = Path(tmpd)
-        # 2. wheel
-        if opts.dry_run:
-            wheel, digest = (opts.wheel or Path("pi_thimble-<version>-py3-none-any.whl")), "-"
-            say(f"[2/{n}] wheel: would build {firmware_source()} (dry run)")
-        else:
-            wheel = opts.wheel if opts.wheel is not None else build_wheel(firmware_source(), tmp)
-            digest = wheel_digest(wheel)
-            say(f"[2/{n}] wheel: {'using' if opts.wheel else 'built'} {wheel.name} "
-                f"({wheel.stat().st_size / 1e3:.0f} kB, digest {digest[:12]}), extras "
-                f"[{','.join(opts.extras or ()) or 'none'}]")
-        extra = [(w.name, "-" if opts.dry_run else wheel_digest(w)) for w in opts.extra_wheels]
-        for (name, d), w in zip(extra, opts.extra_wheels, strict=True):
-            say(f"       extra wheel {name} ({w.stat().st_size / 1e3:.0f} kB, digest {d[:12]}, "
-                "installed with --no-deps)")
+        staged = _step_wheel_and_stage(opts, plan, tmp, say, n)  # 2. wheel, staged files
         result = DeployResult(target=opts.target.describe(), device_id=cfg.device.id,
-                              wheel=wheel.name, digest=digest,
-                              device_ids=tuple(by_id))
-
-        # staged files
-        unit = tmp / f"{SERVICE_NAME}.service"
-        unit.write_text(render_unit(shipped_unit(), layout), "utf-8")
-        conf = tmp / "thimble.toml"
-        shutil.copyfile(opts.config, conf)
-        lock_copy = tmp / "requirements-pi.lock"
-        shutil.copyfile(lock, lock_copy)
-        docs = _docs()
-        cal_files = []
-        for local, name, _dest in cal_stage:
-            shutil.copyfile(local, tmp / name)
-            cal_files.append(tmp / name)
-        cal_pairs = [(name, dest) for _, name, dest in cal_stage]
-        files = [wheel, *opts.extra_wheels, lock_copy, conf, unit, *creds, *docs, *cal_files]
-
-        probe = ('set -e; stage=$(mktemp -d "${TMPDIR:-/tmp}/pi-thimble-deploy.XXXXXX"); '
-                 'echo "stage=$stage"; echo "user=$(id -un)"; echo "uid=$(id -u)"; '
-                 'echo "system=$(uname -sr) $(uname -m)"; '
-                 f'echo "python=$({shlex.quote(opts.python)} -c '
-                 '\'import sys; print(sys.version.split()[0])\' 2>/dev/null || echo none)"; '
-                 'echo "systemd=$(if [ -d /run/systemd/system ]; then echo yes; else echo no; '
-                 'fi)"')
+                              wheel=staged.wheel.name, digest=staged.digest,
+                              device_ids=tuple(plan.by_id))
+        probe = _PROBE.format(python=shlex.quote(opts.python))
         if opts.dry_run:
-            stage = "<stage>"
-            say(f"[3/{n}] target {opts.target.describe()}: would run "
-                f"{shlex.join(opts.target.ssh_argv(f'sh -c {shlex.quote(probe)}'))}")
-            say(f"[4/{n}] copy: would run {shlex.join(opts.target.scp_argv(files, stage))}")
-            script_text = install_script(opts, stage, wheel.name, digest, extra, bool(creds),
-                                         [d.name for d in docs], cal_pairs)
-            say(f"[5/{n}] install: would run `sh {stage}/install.sh` on the target:")
-            for line in script_text.splitlines():
-                say(f"       | {line}")
-            say(f"[6/{n}] alive: would wait {opts.alive_timeout:g} s for device "
-                f"{cfg.device.id} on Zenoh via {', '.join(endpoints) or '(no Zenoh link)'}")
+            _dry_run(opts, plan, staged, probe, say, n)
             result.seconds = time.monotonic() - t0
             return result
-
-        # 3. target
-        # sh -c: the probe is sh, whatever the remote user's login shell is
-        out = _run(opts.target.ssh_argv(f"sh -c {shlex.quote(probe)}"),
-                   timeout=opts.target.connect_timeout + 30,
-                   step=f"target {opts.target.describe()}")
-        facts = dict(line.split("=", 1) for line in out.splitlines() if "=" in line)
-        stage = facts.get("stage", "")
-        if not stage.startswith("/"):
-            raise DeployError(f"target: no staging directory made ({out.strip()!r})")
-        say(f"[3/{n}] target {opts.target.describe()}: {facts.get('system')}, user "
-            f"{facts.get('user')} (uid {facts.get('uid')}), Python {facts.get('python')}, "
-            f"systemd {facts.get('systemd')}; init {opts.init}; layout root {layout.root}")
+        stage, facts = _step_target(opts, probe, say, n)  # 3. target
         try:
-            if facts.get("python") == "none":
-                raise DeployError(f"target: {opts.python} not found (install python3 and "
-                                  "python3-venv on the target)")
-            if opts.init == "systemd" and facts.get("systemd") != "yes":
-                raise DeployError("target: systemd is not running there; use --init none")
-            # 4. copy
-            script = tmp / "install.sh"
-            script.write_text(install_script(opts, stage, wheel.name, digest, extra,
-                                             bool(creds), [d.name for d in docs], cal_pairs),
-                              "utf-8")
-            files.append(script)
-            _run(opts.target.scp_argv(files, stage), timeout=300.0, step="copy")
-            size = sum(p.stat().st_size for p in files)
-            say(f"[4/{n}] copy: {len(files)} files ({size / 1e3:.0f} kB) to {stage}: "
-                + ", ".join(p.name for p in files))
-            # 5. install and start
-            say(f"[5/{n}] install on the target:")
-            text = _run(opts.target.ssh_argv(f"sh {shlex.quote(stage)}/install.sh"),
-                        timeout=opts.install_timeout, step="install",
-                        echo=lambda line: None if line.startswith("RESULT ") else
-                        say(f"       {line}"))
-            result.remote = _parse_results(text)
+            _check_target(opts, facts)
+            result.remote = _step_copy_and_install(opts, plan, staged, tmp, stage, say, n)
         finally:
             try:
                 _run(opts.target.ssh_argv(f"rm -rf {shlex.quote(stage)}"), timeout=60.0,
                      step="clean-up")
             except DeployError as exc:
                 log.warning("staging directory %s left on the target: %s", stage, exc)
-
-    # 6. alive (every thimble of the config)
-    _step_alive(plan, result, say, n)
+    _step_alive(plan, result, say, n)  # 6. alive (every thimble of the config)
     result.seconds = time.monotonic() - t0
     r = result.remote
     say(f"deployed pi-thimble {r.get('version', '?')} to {result.target} in "
@@ -794,3 +735,97 @@ def deploy(opts: DeployOptions, say: Printer = print) -> DeployResult:
         f"config {r.get('config', '?')}, pid {r.get('pid', '?')}, "
         + ("alive" if result.alive else "alive not checked"))
     return result
+
+
+def _step_wheel_and_stage(opts: DeployOptions, plan: Any, tmp: Path, say: Printer,
+                          n: int) -> _Staged:
+    """Step 2: the wheel (built, given, or named in a dry run) and the files staged beside it
+    in ``tmp``: the unit, the config, the lock, credentials, docs, calibration files."""
+    if opts.dry_run:
+        wheel, digest = (opts.wheel or Path("pi_thimble-<version>-py3-none-any.whl")), "-"
+        say(f"[2/{n}] wheel: would build {firmware_source()} (dry run)")
+    else:
+        wheel = opts.wheel if opts.wheel is not None else build_wheel(firmware_source(), tmp)
+        digest = wheel_digest(wheel)
+        say(f"[2/{n}] wheel: {'using' if opts.wheel else 'built'} {wheel.name} "
+            f"({wheel.stat().st_size / 1e3:.0f} kB, digest {digest[:12]}), extras "
+            f"[{','.join(opts.extras or ()) or 'none'}]")
+    extra = [(w.name, "-" if opts.dry_run else wheel_digest(w)) for w in opts.extra_wheels]
+    for (name, d), w in zip(extra, opts.extra_wheels, strict=True):
+        say(f"       extra wheel {name} ({w.stat().st_size / 1e3:.0f} kB, digest {d[:12]}, "
+            "installed with --no-deps)")
+    unit = tmp / f"{SERVICE_NAME}.service"
+    unit.write_text(render_unit(shipped_unit(), opts.layout), "utf-8")
+    conf = tmp / "thimble.toml"
+    shutil.copyfile(opts.config, conf)
+    lock_copy = tmp / "requirements-pi.lock"
+    shutil.copyfile(plan.lock, lock_copy)
+    docs = _docs()
+    cal_files = []
+    for local, name, _dest in plan.cal_stage:
+        shutil.copyfile(local, tmp / name)
+        cal_files.append(tmp / name)
+    cal_pairs = [(name, dest) for _, name, dest in plan.cal_stage]
+    files = [wheel, *opts.extra_wheels, lock_copy, conf, unit, *plan.creds, *docs, *cal_files]
+    return _Staged(wheel, digest, extra, files, docs, cal_pairs)
+
+
+def _dry_run(opts: DeployOptions, plan: Any, staged: _Staged, probe: str, say: Printer,
+             n: int) -> None:
+    """Steps 3-6 as they would run: the commands, and the install script line by line."""
+    stage = "<stage>"
+    say(f"[3/{n}] target {opts.target.describe()}: would run "
+        f"{shlex.join(opts.target.ssh_argv(f'sh -c {shlex.quote(probe)}'))}")
+    say(f"[4/{n}] copy: would run {shlex.join(opts.target.scp_argv(staged.files, stage))}")
+    script_text = staged.script(opts, stage, bool(plan.creds))
+    say(f"[5/{n}] install: would run `sh {stage}/install.sh` on the target:")
+    for line in script_text.splitlines():
+        say(f"       | {line}")
+    say(f"[6/{n}] alive: would wait {opts.alive_timeout:g} s for device "
+        f"{plan.cfg.device.id} on Zenoh via {', '.join(plan.endpoints) or '(no Zenoh link)'}")
+
+
+def _step_target(opts: DeployOptions, probe: str, say: Printer,
+                 n: int) -> tuple[str, dict[str, str]]:
+    """Step 3: what the target is (system, user, Python, systemd), and a staging directory
+    made there; returns its path and the facts (``_check_target`` judges them)."""
+    # sh -c: the probe is sh, whatever the remote user's login shell is
+    out = _run(opts.target.ssh_argv(f"sh -c {shlex.quote(probe)}"),
+               timeout=opts.target.connect_timeout + 30,
+               step=f"target {opts.target.describe()}")
+    facts = dict(line.split("=", 1) for line in out.splitlines() if "=" in line)
+    stage = facts.get("stage", "")
+    if not stage.startswith("/"):
+        raise DeployError(f"target: no staging directory made ({out.strip()!r})")
+    say(f"[3/{n}] target {opts.target.describe()}: {facts.get('system')}, user "
+        f"{facts.get('user')} (uid {facts.get('uid')}), Python {facts.get('python')}, "
+        f"systemd {facts.get('systemd')}; init {opts.init}; layout root {opts.layout.root}")
+    return stage, facts
+
+
+def _check_target(opts: DeployOptions, facts: dict[str, str]) -> None:
+    """DeployError when the target cannot take the install: no Python, or no systemd for a
+    systemd install."""
+    if facts.get("python") == "none":
+        raise DeployError(f"target: {opts.python} not found (install python3 and "
+                          "python3-venv on the target)")
+    if opts.init == "systemd" and facts.get("systemd") != "yes":
+        raise DeployError("target: systemd is not running there; use --init none")
+
+
+def _step_copy_and_install(opts: DeployOptions, plan: Any, staged: _Staged, tmp: Path,
+                           stage: str, say: Printer, n: int) -> dict[str, str]:
+    """Steps 4 and 5: copy the staged files and the install script, run it; returns the
+    install's RESULT lines."""
+    script = tmp / "install.sh"
+    script.write_text(staged.script(opts, stage, bool(plan.creds)), "utf-8")
+    files = [*staged.files, script]
+    _run(opts.target.scp_argv(files, stage), timeout=300.0, step="copy")
+    size = sum(p.stat().st_size for p in files)
+    say(f"[4/{n}] copy: {len(files)} files ({size / 1e3:.0f} kB) to {stage}: "
+        + ", ".join(p.name for p in files))
+    say(f"[5/{n}] install on the target:")
+    text = _run(opts.target.ssh_argv(f"sh {shlex.quote(stage)}/install.sh"),
+                timeout=opts.install_timeout, step="install",
+                echo=lambda line: None if line.startswith("RESULT ") else say(f"       {line}"))
+    return _parse_results(text)
