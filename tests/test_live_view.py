@@ -3,11 +3,13 @@ session's entities. A real session (two emulated thimble services, the MuJoCo te
 with --view on free loopback ports; Chromium (Debian's, `make browser`) takes a screenshot of
 the web viewer connected to it, and Tesseract reads the names on it: the application, the 3-D
 view of the team, the world and plots entity trees and the thimbles' names in the plots. The
-page is retried a few times: on a loaded machine the viewer's WebAssembly may still be
-loading when Chromium takes its picture. Every process is stopped by the test."""
+page stays open in one Chromium, driven over its DevTools protocol, and is read again every
+few seconds until every name is there (on a loaded machine the viewer's WebAssembly takes a
+while to load). Every process is stopped by the test."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shutil
@@ -29,20 +31,80 @@ pytestmark = pytest.mark.skipif(
     reason="chromium and tesseract-ocr are needed (`make browser` installs them as root)")
 
 
-def _screenshot(url: str, path: Path, budget_ms: int, profile: Path) -> bool:
-    """One headless Chromium screenshot. ``profile`` is kept across attempts: the viewer's
-    WebAssembly bundle (tens of MB) is then fetched and compiled once, from the cache after.
-    False when Chromium did not finish within its 180 s (it is killed; the caller tries again)."""
-    try:
-        subprocess.run(
+class _Browser:
+    """Headless Chromium holding the page open, driven over its DevTools protocol (a loopback
+    WebSocket; ``websockets`` is in the lock): the viewer's WebAssembly loads and compiles once,
+    and screenshots are taken in real time until the page shows what is wanted (a virtual-time
+    screenshot of a fresh browser races the compile on a slow machine)."""
+
+    def __init__(self, url: str, profile: Path) -> None:
+        self.port = free_port()
+        self.proc = subprocess.Popen(
             [CHROMIUM, "--headless=new", "--no-sandbox", f"--user-data-dir={profile}",
-             "--use-angle=swiftshader",
-             "--enable-unsafe-swiftshader", "--window-size=1400,1000", "--hide-scrollbars",
-             f"--virtual-time-budget={budget_ms}", f"--screenshot={path}", url],
-            capture_output=True, timeout=180, check=False)
-    except subprocess.TimeoutExpired:
+             "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+             "--window-size=1400,1000", "--hide-scrollbars", "--remote-debugging-address=127.0.0.1",
+             f"--remote-debugging-port={self.port}", url],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        self._ws = None
+        self._stack = contextlib.ExitStack()  # the WebSocket, closed by close()
+        self._id = 0
+
+    def _connect(self, timeout: float) -> None:
+        import json
+        import urllib.request
+
+        from websockets.sync.client import connect
+
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{self.port}/json/list",
+                                            timeout=5) as r:
+                    pages = [p for p in json.load(r) if p.get("type") == "page"]
+                if pages:
+                    self._ws = self._stack.enter_context(connect(
+                        pages[0]["webSocketDebuggerUrl"], max_size=None, open_timeout=10))
+                    return
+            except OSError:
+                pass
+            if time.monotonic() > deadline or self.proc.poll() is not None:
+                raise AssertionError("Chromium's DevTools endpoint did not come up")
+            time.sleep(0.5)
+
+    def screenshot(self, path: Path, timeout: float = 60.0) -> bool:
+        """One screenshot of the page as it is now; False if Chromium did not answer."""
+        import base64
+        import json
+
+        if self._ws is None:
+            self._connect(timeout)
+        ws = self._ws
+        assert ws is not None
+        self._id += 1
+        ws.send(json.dumps({"id": self._id, "method": "Page.captureScreenshot",
+                            "params": {"format": "png"}}))
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                msg = json.loads(ws.recv(timeout=max(0.1, deadline - time.monotonic())))
+            except TimeoutError:
+                return False
+            if msg.get("id") == self._id:
+                if "result" not in msg:
+                    return False
+                path.write_bytes(base64.b64decode(msg["result"]["data"]))
+                return True
         return False
-    return path.exists()
+
+    def close(self) -> None:
+        self._stack.close()
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
 
 
 def _ocr(path: Path) -> str:
@@ -59,9 +121,10 @@ def _ocr(path: Path) -> str:
 
 
 #: what the page must show (read by OCR, lower case): the 3-D view, the plots, the timeline,
-#: the entity trees, the object and both thimbles' series
+#: the entity trees and both thimbles' series (the assertions below; the reading stops when
+#: all are there)
 WANT = ("team, object and thimbles", "finger force", "internal force", "session", "world/",
-        "plots/", "object/", "thumb", "index")  # all of them: the attempts stop
+        "plots/", "thumb", "index")
 
 
 @pytest.mark.slow
@@ -94,17 +157,18 @@ def test_web_view_shows_the_session_entities(tmp_path) -> None:
         time.sleep(5)  # the session is under way: thimbles, team and plots have data
         text = ""
         shot = tmp_path / "view.png"
-        t_shots = time.monotonic() + 360  # the attempts together (a busy machine is slow)
-        for attempt in range(8):
-            if time.monotonic() > t_shots:
-                break
-            if not _screenshot(url, shot, 20000 + 10000 * attempt,
-                               tmp_path / "chromium-profile"):
-                continue
-            text = _ocr(shot)
-            low = text.lower()
-            if "thimble-host" in text and all(w in low for w in WANT):
-                break  # every name the assertions below look for is on the page
+        browser = _Browser(url, tmp_path / "chromium-profile")
+        try:
+            t_end = time.monotonic() + 360  # a busy machine compiles the viewer slowly
+            while time.monotonic() < t_end:
+                if browser.screenshot(shot):
+                    text = _ocr(shot)
+                    low = text.lower()
+                    if "thimble-host" in text and all(w in low for w in WANT):
+                        break  # every name the assertions below look for is on the page
+                time.sleep(3)
+        finally:
+            browser.close()
         low = text.lower()
         assert "thimble-host" in text, text  # the recording's application
         assert "team, object and thimbles" in low, text  # the 3-D view of the team
@@ -112,8 +176,8 @@ def test_web_view_shows_the_session_entities(tmp_path) -> None:
         assert "session" in low, text  # its timeline: the session's time stamps arrived
         assert "world/" in low and "plots/" in low, text  # the entity trees
         # the object's own entity sits under world/ in the streams tree, which Rerun shows
-        # expanded or collapsed depending on when the page was read: looked for above (WANT),
-        # not required (the object's pose in the view is checked in the recording's /scene,
+        # expanded or collapsed depending on when the page was read: not required (the
+        # object's pose in the view is checked in the recording's /scene,
         # tests/bridge/test_recording_foxglove.py)
         assert "thumb" in low and "index" in low, text  # both thimbles' series
     finally:
