@@ -22,7 +22,9 @@ catching up would see their response (and the operator's feedback) slowed by the
 factor. The stalls are reported (``max_lag_s``: the longest lag, ``stalled_s``: the time not
 made up, ``late_ticks``: stalls above 50 ms), and ``loop_busy`` says how much of each operator
 period the loop worked (p50 / p99 / max [ms], ``duty`` the mean share: above 1 this machine
-cannot keep real time); without ``realtime`` the loop runs as fast as it can.
+cannot keep real time); without ``realtime`` the loop runs as fast as it can. The objects that
+exist when the loop starts are frozen out of the garbage collector's passes until it ends
+(``gc.freeze``): a full pass over them stalled the loop for ≈ 50 ms.
 
 Safety (docs/device.md, docs/session.md): operator stale or untracked → the object reference is
 frozen (v_c^d = 0, v_r^d = 0: the grasp is kept) until fresh input returns (the velocity estimate
@@ -77,6 +79,7 @@ is recorded into one MCAP file (docs/session.md lists the channels and fields).
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import time
@@ -320,6 +323,11 @@ class TeleopSession(OperatorTick, ThimbleTick, ControlTick):
         self._div_op = cfg.divider(cfg.operator_rate_hz)
         self._div_th = cfg.divider(cfg.thimble_rate_hz)
         self._div_rec = cfg.divider(cfg.record_hz)
+        # what exists now (the team, the model, the clients) is kept out of the collector's
+        # full passes, which otherwise stall the loop for ≈ 50 ms now and then; _finish
+        # unfreezes
+        gc.collect()
+        gc.freeze()
         self._wall0 = time.perf_counter()
         self._busy_t0 = self._wall0
         self._pace0 = self._wall0  # the pacing origin: moved on by stalls (module doc)
@@ -383,6 +391,7 @@ class TeleopSession(OperatorTick, ThimbleTick, ControlTick):
 
     def _finish(self, t: float) -> None:
         """Stop the keep-alive; the summary, kept and recorded."""
+        gc.unfreeze()
         if self._keeper is not None:
             self._keeper.stop()
         wall = time.perf_counter() - self._wall0
