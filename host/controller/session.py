@@ -106,6 +106,7 @@ from host.controller.session_operator import OperatorTick
 from host.controller.session_state import LOGGER, SessionConfig, _mapping
 from host.controller.session_steps import (
     OperatorWatch,
+    busy_figures,
     engage_update,
     finger_velocities,
     operator_status,
@@ -120,19 +121,6 @@ from host.controller.team_controller import TeamController
 
 log = logging.getLogger(LOGGER)
 
-
-def _busy_figures(busy: list[float], period_s: float) -> dict[str, float]:
-    """How much of each pacing period the loop worked: p50 / p99 / max [ms] and the mean share
-    of the period (``duty``; above 1 the loop cannot keep real time on this machine)."""
-    if not busy:
-        return {"p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan, "duty": math.nan,
-                "periods": 0, "period_ms": 1e3 * period_s}
-    b = np.asarray(busy) * 1e3
-    p50, p99 = np.percentile(b, [50, 99])
-    return {"p50_ms": round(float(p50), 3), "p99_ms": round(float(p99), 3),
-            "max_ms": round(float(b.max()), 3),
-            "duty": round(float(b.mean()) / (1e3 * period_s), 3), "periods": int(b.size),
-            "period_ms": round(1e3 * period_s, 3)}
 
 __all__ = [
     "SessionConfig", "TeleopSession", "Butterworth", "butter_sos", "sos_step",
@@ -428,8 +416,7 @@ class TeleopSession(OperatorTick, ThimbleTick, ControlTick):
             "realtime_factor": round(t / wall, 3) if wall > 0 else math.nan,
             "max_lag_s": round(self._lag_max, 4), "late_ticks": self._late_ticks,
             "stalled_s": round(self._stalled, 3),
-            "loop_busy": _busy_figures(self._busy, self.cfg.divider(self.cfg.operator_rate_hz)
-                                       * self.cfg.control_dt),
+            "loop_busy": busy_figures(self._busy, self._div_op * self.cfg.control_dt),
             "n_robots": self.n, "operator": self.operator.describe(),
             "operator_freezes": self.watch.freezes,
             "operator_frozen_time_s": round(self.watch.frozen_time, 3),

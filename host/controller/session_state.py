@@ -111,6 +111,9 @@ class SessionConfig:
         if self.rendering not in ("force", "pose"):
             raise ValueError(f"SessionConfig.rendering = {self.rendering!r}; allowed: "
                              "'force', 'pose'")
+        if not (isinstance(self.jitter_s, int | float) and 0 <= self.jitter_s < math.inf):
+            raise ValueError(f"SessionConfig.jitter_s = {self.jitter_s!r}; allowed: a finite "
+                             "number >= 0 [s]")
         if self.pad_offset_m < 0 or self.pad_offset_ramp_n <= 0:
             raise ValueError("SessionConfig.pad_offset_m must be >= 0 m and "
                              "pad_offset_ramp_n > 0 N")

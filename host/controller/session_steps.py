@@ -13,7 +13,7 @@ import numpy as np
 from host.bridge.operators.base import OperatorSample, is_stale
 
 __all__ = ["finger_velocities", "engage_update", "squeeze_forces", "thimble_frames",
-           "pad_offset", "OperatorWatch", "operator_status", "pace"]
+           "pad_offset", "OperatorWatch", "operator_status", "pace", "busy_figures"]
 
 
 
@@ -25,6 +25,20 @@ def pace(lag_s: float, jitter_s: float) -> tuple[float, float]:
     if lag_s < 0:
         return -lag_s, 0.0
     return 0.0, (lag_s if lag_s > jitter_s else 0.0)
+
+
+def busy_figures(busy: list[float], period_s: float) -> dict[str, float]:
+    """How much of each pacing period the loop worked: p50 / p99 / max [ms] and the mean share
+    of the period (``duty``; above 1 the loop cannot keep real time on this machine)."""
+    if not busy:
+        return {"p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan, "duty": math.nan,
+                "periods": 0, "period_ms": 1e3 * period_s}
+    b = np.asarray(busy) * 1e3
+    p50, p99 = np.percentile(b, [50, 99])
+    return {"p50_ms": round(float(p50), 3), "p99_ms": round(float(p99), 3),
+            "max_ms": round(float(b.max()), 3),
+            "duty": round(float(b.mean()) / (1e3 * period_s), 3), "periods": int(b.size),
+            "period_ms": round(1e3 * period_s, 3)}
 
 
 def finger_velocities(prev: OperatorSample | None, cur: OperatorSample) -> np.ndarray | None:

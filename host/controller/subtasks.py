@@ -71,6 +71,11 @@ class Grasp:
         return int(self.r_o.shape[0])
 
     @property
+    def position_weights(self) -> np.ndarray:
+        """The weights of p_c in (10) as matrices: P_i, or w_i I without them   # (N, 3, 3)"""
+        return self.weights[:, None, None] * np.eye(3) if self.P is None else self.P
+
+    @property
     def r_pair_o(self) -> np.ndarray:
         """ᵒr_k,k+1 = ᵒr_k − ᵒr_{k+1} [m]   # (N−1, 3)"""
         return self.r_o[:-1] - self.r_o[1:]
@@ -160,7 +165,7 @@ def jacobian_fc(p: np.ndarray, q: np.ndarray, grasp: Grasp) -> np.ndarray:
     rel = quat.mul(u, np.broadcast_to(quat.conj(qc), u.shape))  # (N, 4)
     A = (w * s / nq)[:, None, None] * (rel[:, 0, None, None] * np.eye(3) - quat.skew(rel[:, 1:]))
     r = np.einsum("nij,nj->ni", quat.matrix_fast(u), grasp.r_o)
-    P = w[:, None, None] * np.eye(3) if grasp.P is None else grasp.P
+    P = grasp.position_weights
     J = np.zeros((6, 6 * n))
     for i in range(n):
         J[:3, 6 * i:6 * i + 3] = P[i]

@@ -514,7 +514,7 @@ class TeamController:
         C = quat.right_matrix(grasp.c)  # (N, 4, 4)
         r_pair = grasp.r_o.copy()
         r_pair[:-1] -= grasp.r_o[1:]
-        P = grasp.weights[:, None, None] * _I3 if grasp.P is None else grasp.P
+        P = grasp.position_weights
         T = np.zeros((n, 23, 22))
         for i in range(n):
             K = (np.kron(C[i], C[i]).T @ quat._T16).reshape(16, 3, 3)  # vec R(u_i) of q ⊗ q

@@ -118,6 +118,11 @@ class ExperimentConfig:
             raise ExperimentError(f"n_robots={self.n_robots}: allowed 2..8")
         if self.duration is not None and not self.duration > 0:
             raise ExperimentError(f"duration={self.duration}: allowed > 0 s")
+        for name in ("squeeze", "impact_force"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, int | float) and 0 < v < math.inf):
+                raise ExperimentError(f"{name}={v!r}: allowed None (the default) or a "
+                                      "finite force > 0 N")
 
     @property
     def squeeze_per_pad(self) -> float:

@@ -487,8 +487,7 @@ def _run_iii(run: _Run) -> None:
     # approach; with more, the first impact does not end the approach of pads still in the
     # air, which would leave them unloaded)
     touched = np.zeros(cfg.n_robots, dtype=bool)
-    grasp = run.ctl.grasp
-    P = grasp.weights[:, None, None] * np.eye(3) if grasp.P is None else grasp.P  # (N, 3, 3)
+    P = run.ctl.grasp.position_weights  # (N, 3, 3)
     t_max = 3.0 * cfg.gap_iii / 0.05 + 1.0
     while True:
         moving = np.ones_like(touched) if touched.all() else ~touched

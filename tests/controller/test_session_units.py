@@ -327,3 +327,12 @@ def test_pacing_makes_up_jitter_and_not_stalls() -> None:
     assert pace(0.0, 0.01) == (0.0, 0.0)
     assert pace(0.03, 0.01) == (0.0, 0.03)  # a stall: the whole lag, not made up
     assert pace(0.005, 0.0) == (0.0, 0.005)  # no jitter budget: every lag is a stall
+
+
+def test_busy_figures_of_the_pacing_periods() -> None:
+    from host.controller.session_steps import busy_figures
+
+    b = busy_figures([0.002, 0.004, 0.006, 0.008], 0.01)
+    assert b["duty"] == 0.5 and b["max_ms"] == 8.0 and b["periods"] == 4
+    assert b["p50_ms"] == 5.0 and b["period_ms"] == 10.0
+    assert busy_figures([], 0.01)["periods"] == 0
