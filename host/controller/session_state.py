@@ -76,6 +76,10 @@ class SessionConfig:
     closing_lead_s: float = 0.4  # ... judged on σ + σ̇·this (the squeeze lags the command) [s]
     squeeze_backoff: float = 0.001  # above σ_max: opening at this rate per N of excess [m/s/N]
     keepalive_s: float = 0.5  # re-send thimble commands across loop stalls this long [s]
+    #: after a thimble's feedback comes back, its reported force_max is not taken for this
+    #: long (a restarted device re-learns the finger and reports too little meanwhile, which
+    #: made the squeeze governor open the grasp); the last maximum before the loss is kept [s]
+    rejoin_hold_s: float = 0.5
     # (host.controller.keepalive; 0: off; only with realtime)
     render_external: bool = False  # also render h_c^m (the load) on the fingers (31)
     load_compensation: bool = True  # feed the measured external wrench forward (see module)
@@ -111,6 +115,10 @@ class SessionConfig:
         if self.rendering not in ("force", "pose"):
             raise ValueError(f"SessionConfig.rendering = {self.rendering!r}; allowed: "
                              "'force', 'pose'")
+        if not (isinstance(self.rejoin_hold_s, int | float)
+                and 0 <= self.rejoin_hold_s < math.inf):
+            raise ValueError(f"SessionConfig.rejoin_hold_s = {self.rejoin_hold_s!r}; allowed: "
+                             "a finite number >= 0 [s]")
         if not (isinstance(self.jitter_s, int | float) and 0 <= self.jitter_s < math.inf):
             raise ValueError(f"SessionConfig.jitter_s = {self.jitter_s!r}; allowed: a finite "
                              "number >= 0 [s]")
@@ -149,6 +157,7 @@ class TrackedThimble:
     last_force: float = math.nan
     never_warned: bool = False
     force_max: float | None = None  # last renderable maximum it reported [N]
+    back_at: float = -math.inf  # session time its feedback last came back [s]
     safe_time: float = 0.0  # time in SAFE (or FAULT) while the team held the object [s]
     saturated_time: float = 0.0  # time its rendering was clipped while holding [s]
     felt_err_max: float = 0.0  # worst |felt − asked| while holding [N]

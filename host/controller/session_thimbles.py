@@ -70,7 +70,7 @@ class ThimbleTick(SessionState):
             self._watch_feedback(t, th, lost, age, dt)
             if st is not None and not lost:
                 forces[k] = float(st.force)
-                any_safe = self._take_state(th, st, dt) or any_safe
+                any_safe = self._take_state(t, th, st, dt) or any_safe
             if self.recorder is not None and st is not None:
                 self._record_state(t, th, st, age, lost)
         if any_safe:
@@ -94,6 +94,7 @@ class ThimbleTick(SessionState):
             if th.ever:
                 log.warning("thimble %s: feedback back", th.name)
                 self._event(t, "feedback_back", thimble=th.name)
+                th.back_at = t
             th.ever = True
         th.lost = lost
         if lost and not th.ever and not th.never_warned and t >= 1.0:
@@ -104,11 +105,15 @@ class ThimbleTick(SessionState):
         if lost and th.ever:
             th.lost_time += dt
 
-    def _take_state(self, th: TrackedThimble, st: State, dt: float) -> bool:
+    def _take_state(self, t: float, th: TrackedThimble, st: State, dt: float) -> bool:
         """A fresh State: the thimble's force, renderable maximum and figures while the team
-        holds the object. Returns True when the thimble is SAFE or FAULT while holding."""
+        holds the object. Returns True when the thimble is SAFE or FAULT while holding. The
+        maximum is taken when ACTIVE, and not for ``rejoin_hold_s`` after the feedback came
+        back while an earlier one is known (a restarted device re-learns its finger)."""
         th.last_force = float(st.force)
-        th.force_max = float(st.force_max) if int(st.mode) == 1 else th.force_max
+        rejoining = th.force_max is not None and t - th.back_at < self.cfg.rejoin_hold_s
+        if int(st.mode) == 1 and not rejoining:
+            th.force_max = float(st.force_max)
         self._n_states += 1
         if not self.engaged:
             return False
