@@ -42,6 +42,34 @@ def squeeze_pattern(n_hat: np.ndarray) -> np.ndarray:
     return np.cumsum(n_hat, axis=0)[:-1]
 
 
+def as_pure_squeeze(v_r: np.ndarray, n_closing: np.ndarray, n_squeeze: np.ndarray,
+                    weight: float) -> np.ndarray:
+    """A relative command v_r (N−1, 6) along the closing pattern of the normals n_closing
+    (paper (30): v_r = s ṙ J_r n̂) reshaped, with the given weight in [0, 1], into the
+    pure-squeeze pattern of n_squeeze (:func:`squeeze_pattern`; the same sense as n_closing,
+    both outward or both inward) that changes the mean pad force along the normals at the same
+    rate.
+
+    Once the pads rest on the object the closing pattern no longer moves them: its accumulated
+    set-point error presses them with J_rᵀ J_r n̂ (the path graph's Laplacian of the normals),
+    radial at the inner pads but turned towards the neighbour at both ends (30° at N = 3, 60° at
+    N = 6, 67.5° at N = 8), beyond what the pad friction holds from N ≈ 4 on. The mean normal
+    force rate of v_r is (1/N)⟨J_r n̂, v_r⟩; the squeeze pattern Σ_{i≤k} n̂_i times it gives
+    every pad that rate along its own normal. For N = 2 both patterns are the same
+    (J_r n̂ = 2 Σ_{i≤k} n̂_i) and v_r is returned unchanged. The rotational rows are kept.
+    """
+    v = np.asarray(v_r, dtype=float)
+    w = min(max(float(weight), 0.0), 1.0)
+    if w <= 0.0 or v.shape[0] < 2:
+        return v
+    c = closing_pattern(np.asarray(n_closing, dtype=float))
+    rate = float(np.sum(v[:, :3] * c)) / (v.shape[0] + 1)
+    out = v.copy()
+    out[:, :3] = (1.0 - w) * v[:, :3] + w * rate * squeeze_pattern(
+        np.asarray(n_squeeze, dtype=float))
+    return out
+
+
 def squeeze_moments(n_hat: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Pair moments per newton that make the squeeze free of pad torques: (N−1, 3) [m].
 
@@ -231,6 +259,6 @@ class LoadCompensation:
         return -self.w * self.h
 
 
-__all__ = ["LoadCompensation", "MomentPreload", "closing_pattern", "squeeze_pattern",
+__all__ = ["LoadCompensation", "as_pure_squeeze", "MomentPreload", "closing_pattern", "squeeze_pattern",
            "squeeze_moments", "relative_rotation_target", "moment_preload", "squeeze_set_point",
            "SqueezeSensing"]

@@ -37,6 +37,18 @@ object, i.e. while the mean measured squeeze is above ``engage_force_n`` (releas
 ``release_force_n``). Before that the hand's motion (the scripted operator's approach) does
 not move the object reference; the relative mapping (closing and opening) is always on.
 
+Pure squeeze (not in the paper; ``squeeze_shape_n``): (30) closes the team along J_r n̂, the
+pattern that moves every pad radially in free space. Once the pads rest on the object the
+pattern's set-point error presses them with J_rᵀ J_r n̂ instead (the Laplacian of the chain of
+pairs): radial at the inner pads, but turned towards the neighbour at the two end pads (60° at
+N = 6), more than the pad friction holds; the end pads slid around the object, the grasp
+estimate drifted while the object sat on its support (3 mm in 3 s at N = 6), and the lift
+started from that error. As the squeeze (σ low-passed at 2 Hz) rises to ``squeeze_shape_n``
+the closing command is blended into the pure-squeeze pattern Σ_{i≤k} n̂_i that changes the
+mean normal force at the same rate (host.controller.grasp.as_pure_squeeze): every pad pressed
+along its own normal, the pattern the moment preload (``MomentPreload``) is computed for. For
+N = 2 both patterns are the same.
+
 Load compensation (not in the paper; on by default, ``load_compensation``): (20) has no term
 for the object's weight, so when the team lifts an unknown object the cooperative impedance
 sags until k_c Δp_c carries it (a velocity error of about m g / D_c ≈ 0.025 m/s for the 0.5 kg

@@ -16,6 +16,7 @@ import numpy as np
 from host.bridge.operators.base import OperatorSample, SteppedSource
 from host.controller import quaternion as quat
 from host.controller.filters import Butterworth
+from host.controller.grasp import as_pure_squeeze
 from host.controller.session_state import LOGGER, SessionState, _mapping, _rendering
 from host.controller.session_steps import finger_velocities, operator_status
 
@@ -129,6 +130,10 @@ class OperatorTick(SessionState):
         self.v_r_cmd = np.asarray(fr.v_r_d, dtype=float).reshape(self.n - 1, 6) * (
             self.s_d / fr.s_d)
         self._govern_squeeze(fr)
+        # on the object: the closing as a pure squeeze (host.controller.grasp.as_pure_squeeze)
+        sq = self._sig_f if math.isfinite(self._sig_f) else 0.0
+        self.v_r_cmd = as_pure_squeeze(self.v_r_cmd, fr.normals, -self.normals,
+                                       sq / cfg.squeeze_shape_n)
         self.t_cmd = t
 
     def _govern_squeeze(self, fr: ForwardCommand) -> None:

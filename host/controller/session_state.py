@@ -75,6 +75,10 @@ class SessionConfig:
     closing_band: float = 0.05  # closing scaled to 0 over the last 5 % below σ_max [-]
     closing_lead_s: float = 0.4  # ... judged on σ + σ̇·this (the squeeze lags the command) [s]
     squeeze_backoff: float = 0.001  # above σ_max: opening at this rate per N of excess [m/s/N]
+    #: the closing command (30) turned into a pure squeeze (every pad along its own normal)
+    #: as the low-passed squeeze rises to this; blended linearly below it (module doc of
+    #: host.controller.session; grasp.as_pure_squeeze) [N]
+    squeeze_shape_n: float = 1.5
     keepalive_s: float = 0.5  # re-send thimble commands across loop stalls this long [s]
     #: after a thimble's feedback comes back, its reported force_max is not taken for this
     #: long (a restarted device re-learns the finger and reports too little meanwhile, which
@@ -93,7 +97,8 @@ class SessionConfig:
     def __post_init__(self) -> None:
         for name in ("control_dt", "operator_rate_hz", "thimble_rate_hz", "operator_timeout_s",
                      "thimble_stale_s", "thimble_ttl_s", "velocity_cutoff_hz",
-                     "relative_cutoff_hz", "record_hz", "progress_hz", "max_duration_s"):
+                     "relative_cutoff_hz", "record_hz", "progress_hz", "max_duration_s",
+                     "squeeze_shape_n"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"SessionConfig.{name} = {v!r}; allowed: a finite number > 0")

@@ -9,6 +9,8 @@ from host.controller.errors import ControllerError
 from host.controller.grasp import (
     LoadCompensation,
     SqueezeSensing,
+    as_pure_squeeze,
+    closing_pattern,
     moment_preload,
     squeeze_moments,
     squeeze_pattern,
@@ -87,3 +89,44 @@ def test_preload_gives_every_pad_the_squeeze_and_no_moment(n: int) -> None:
     q = np.tile([1.0, 0, 0, 0], (n, 1))
     assert moment_preload(q, n_hat, r, 15.0, 0.0) is None
     assert moment_preload(q, n_hat, r, 15.0, 15.0).shape == (n - 1, 4)
+
+
+def _ring(n: int) -> np.ndarray:
+    """Inward unit normals of n pads evenly around a vertical cylinder."""
+    a = 2 * np.pi * np.arange(n) / n
+    return -np.stack([np.cos(a), np.sin(a), np.zeros(n)], axis=1)
+
+
+def _pad_forces(v_r: np.ndarray) -> np.ndarray:
+    """J_rᵀ h_r of a translational pair pattern: pad i gets h_i − h_i−1.   (N−1, 3) -> (N, 3)"""
+    z = np.zeros((1, 3))
+    return np.vstack([v_r, z]) - np.vstack([z, v_r])
+
+
+@pytest.mark.parametrize("n", [3, 4, 6, 8])
+def test_as_pure_squeeze_presses_every_pad_along_its_normal(n: int) -> None:
+    n_in = _ring(n)
+    v = np.zeros((n - 1, 6))
+    v[:, :3] = -0.01 * closing_pattern(-n_in)  # (30) closing: s ṙ J_r n̂ with ṙ < 0, n̂ out
+    v[:, 3:] = 0.123  # rotational rows are kept
+    f_closing = _pad_forces(v[:, :3])
+    tangential = np.linalg.norm(f_closing - np.sum(f_closing * n_in, 1)[:, None] * n_in, axis=1)
+    assert tangential[0] > 0.4 * np.linalg.norm(f_closing[0])  # the end pads: turned ≥ 24°
+    out = as_pure_squeeze(v, -n_in, -n_in, 1.0)
+    f = _pad_forces(out[:, :3])
+    normal = np.sum(f * n_in, axis=1)
+    np.testing.assert_allclose(f, normal[:, None] * n_in, atol=1e-12)  # along each normal
+    np.testing.assert_allclose(normal, normal[0], rtol=1e-12)  # the same on every pad
+    np.testing.assert_allclose(normal.mean(), np.sum(f_closing * n_in, 1).mean(), rtol=1e-12)
+    np.testing.assert_array_equal(out[:, 3:], v[:, 3:])
+    half = as_pure_squeeze(v, -n_in, -n_in, 0.5)
+    np.testing.assert_allclose(half, 0.5 * (v + out), atol=1e-15)
+    np.testing.assert_array_equal(as_pure_squeeze(v, -n_in, -n_in, 0.0), v)
+    np.testing.assert_array_equal(as_pure_squeeze(v, -n_in, -n_in, -3.0), v)
+
+
+def test_as_pure_squeeze_leaves_two_pads_alone() -> None:
+    n_in = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    v = np.zeros((1, 6))
+    v[0, :3] = -0.02 * closing_pattern(-n_in)[0]
+    np.testing.assert_allclose(as_pure_squeeze(v, -n_in, -n_in, 1.0), v, atol=1e-15)

@@ -201,6 +201,9 @@ def test_session_config_validation() -> None:
         SessionConfig(engage_force_n=2.0, release_force_n=3.0)
     with pytest.raises(ValueError, match="control_dt"):
         SessionConfig(control_dt=-1.0)
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="squeeze_shape_n .*allowed: a finite number > 0"):
+            SessionConfig(squeeze_shape_n=bad)
 
 
 def test_pearson() -> None:
