@@ -189,12 +189,12 @@ def _record_session(team: Any, operator: Any, clients: dict[str, Any], cfg: Any,
     ``during(session)`` runs on a thread meanwhile. Returns the session's summary."""
     import threading
 
-    from host.bridge.recording import Recorder
+    from host.bridge.recording_process import RecorderProcess
     from host.controller.session import TeleopSession
 
     view = None
-    try:
-        with Recorder(rec_path, metadata=metadata) as rec:
+    try:  # encoded and written in a child process, beside the loop
+        with RecorderProcess(rec_path, metadata=metadata) as rec:
             from host.bridge.foxglove_scene import SceneRecorder
 
             rec = SceneRecorder(rec, team)  # type: ignore[assignment]  # + /tf, /scene  # + the team and object on Foxglove's /tf, /scene

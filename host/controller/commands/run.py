@@ -286,7 +286,7 @@ def _run_session(args: argparse.Namespace, operator: Any, clients: dict[str, Any
                  rec_path: Path | None) -> dict[str, Any]:
     """The MuJoCo team and one TeleopSession, recorded (with the scene; tapped by the live
     view with ``--view``), stopped by Ctrl-C; returns its summary."""
-    from host.bridge.recording import Recorder
+    from host.bridge.recording_process import RecorderProcess
     from host.controller.commands._common import open_view
     from host.controller.experiment_iv import TABLE_SIZE
     from host.controller.session import SessionConfig, TeleopSession
@@ -300,7 +300,7 @@ def _run_session(args: argparse.Namespace, operator: Any, clients: dict[str, Any
         duration = 60.0
     cfg = SessionConfig(realtime=args.realtime, duration_s=duration,
                         rendering=getattr(args, "rendering", "force"))
-    rec_cm = Recorder(rec_path, metadata={"command": "run", "operator": args.operator,
+    rec_cm = RecorderProcess(rec_path, metadata={"command": "run", "operator": args.operator,
                                           "n_robots": args.robots}) \
         if rec_path is not None else contextlib.nullcontext()
     live = _RunProgress(not args.no_progress)
