@@ -73,14 +73,21 @@ def measure(cfg: ExperimentConfig, s: dict[str, np.ndarray], dt: float) -> dict:
     res["object_dropped"] = bool(dropped)
     res["max_object_slip_m"] = float(np.max(s["obj_offset"][held])) if np.any(held) else 0.0
     # the pads while the object is held off its support: per pad, the mean normal force and
-    # the time below PAD_MIN_FORCE
+    # the time below PAD_MIN_FORCE. (iii) latches its grasp at the impact: the pads bounce on
+    # the object for the impact window after it (the interval the paper's goal judges as the
+    # impact, not the hold), reported apart as pad_contact_lost_impact_s and not judged
     air = held & ~on_sup
     pf = s["pad_force"]
+    off = np.any(pf < PAD_MIN_FORCE, axis=1)
+    if cfg.name == "iii":
+        t_latch = float(s["t"][win][0]) if np.any(win) else np.inf
+        bounce = win & (s["t"] <= t_latch + IMPACT_WINDOW)
+        res["pad_contact_lost_impact_s"] = float(np.count_nonzero(off & air & bounce) * dt)
+        air = air & ~bounce
     if np.any(air):
         res["pad_force_mean_per_pad"] = np.mean(pf[air], axis=0).tolist()
         res["pad_force_min_held"] = float(np.min(pf[air]))
-        res["pad_contact_lost_s"] = float(np.count_nonzero(np.any(pf[air] < PAD_MIN_FORCE,
-                                                                  axis=1)) * dt)
+        res["pad_contact_lost_s"] = float(np.count_nonzero(off & air) * dt)
     else:
         res["pad_force_mean_per_pad"] = [math.nan] * pf.shape[1]
         res["pad_force_min_held"] = math.nan

@@ -48,3 +48,37 @@ def test_failures_name_each_problem() -> None:
     ok = {"object_dropped": False, "pad_contact_lost_s": 0.0, "target_reached": True,
           "manipulation_error_mean": 1e-3}
     assert runner.failures("iii", ok) == []
+
+
+def _iii_series(lost_from: float, lost_to: float, n: int = 4, dt: float = 1e-3) -> dict:
+    """A synthetic (iii) run: 0.1 s approach, 0.05 s impact, 2 s window off the table; pad 0
+    at 0 N from lost_from to lost_to [s after the latch]."""
+    import numpy as np
+
+    from sim.experiments.config import PHASE_WINDOW
+
+    t = np.arange(0.0, 2.15, dt)
+    ph = np.where(t < 0.1, -1, np.where(t < 0.15, 0, PHASE_WINDOW))
+    pf = np.full((t.size, n), 4.0)
+    rel = t - 0.15
+    pf[(ph == PHASE_WINDOW) & (rel >= lost_from) & (rel < lost_to), 0] = 0.0
+    e = np.zeros((t.size, n - 1))
+    return {"t": t, "phase": ph, "held": ph == PHASE_WINDOW, "on_support": ph < PHASE_WINDOW,
+            "obj_z": np.full(t.size, 0.7), "obj_offset": np.zeros(t.size), "pad_force": pf,
+            "v_r": e, "v_r_d": e.copy(), "squeeze": np.full(t.size, 4.0),
+            "margin": np.ones(t.size)}
+
+
+def test_iii_judges_the_hold_after_the_impact_and_reports_the_bounce() -> None:
+    from sim.experiments import judge
+    from sim.experiments.config import IMPACT_WINDOW, ExperimentConfig
+
+    cfg = ExperimentConfig(name="iii", n_robots=4)
+    bounce = judge.measure(cfg, _iii_series(0.0, 0.045), 1e-3)  # right after the latch
+    assert bounce["pad_contact_lost_impact_s"] == pytest.approx(0.045, abs=2e-3)
+    assert bounce["pad_contact_lost_s"] == 0.0
+    assert not any("lost contact" in f for f in judge.failures("iii", bounce))
+    late = judge.measure(cfg, _iii_series(IMPACT_WINDOW + 0.3, IMPACT_WINDOW + 0.32), 1e-3)
+    assert late["pad_contact_lost_impact_s"] == 0.0
+    assert late["pad_contact_lost_s"] == pytest.approx(0.02, abs=2e-3)
+    assert any("lost contact" in f for f in judge.failures("iii", late))
