@@ -259,6 +259,6 @@ class LoadCompensation:
         return -self.w * self.h
 
 
-__all__ = ["LoadCompensation", "as_pure_squeeze", "MomentPreload", "closing_pattern", "squeeze_pattern",
-           "squeeze_moments", "relative_rotation_target", "moment_preload", "squeeze_set_point",
-           "SqueezeSensing"]
+__all__ = ["LoadCompensation", "as_pure_squeeze", "MomentPreload", "closing_pattern",
+           "squeeze_pattern", "squeeze_moments", "relative_rotation_target", "moment_preload",
+           "squeeze_set_point", "SqueezeSensing"]
