@@ -293,7 +293,7 @@ PARAMS = """## Parameters and where they come from
 | arm kinematics, limits, link masses | `sim/team/lwr.py` | KUKA LWR 4+ figures (DH offsets 0.31/0.40/0.39/0.078 m, ±170°/±120°, 176/100/30 N m); link inertias are solid-cylinder approximations (KUKA publishes none) |
 | reflected rotor inertia | 0.3 … 0.05 kg m² | our estimate for harmonic-drive joints; without it the paper's rotational damping makes the 1 kHz loop unstable on the bare links (see `sim/team/lwr.py`) |
 | joint viscous damping / Coulomb friction (plant) | 0.05 N m s/rad / 0.005 N m | what is left of a torque-controlled LWR joint's friction behind its joint-torque loop; an assumption (no datasheet gives it). The robustness section runs 0.02 and 0.05 N m |
-| joint friction compensation (controller) | 80 % of the plant's Coulomb and viscous values, tanh smoothing 0.002 rad/s | a friction model identified on the robot, as real torque controllers carry; the 20 % error stands for the identification error (`host/controller/friction.py`) |
+| joint friction compensation (controller) | 80 % of the plant's Coulomb and viscous values, tanh smoothing 0.002 rad/s; the Coulomb term read from q̇ + q̇_ref, q̇_ref = J^# W v_c^d the joint velocity the cooperative reference asks for | a friction model identified on the robot, as real torque controllers carry; the 20 % error stands for the identification error. Read from the measured q̇ alone it did nothing for a joint held at rest by its dry friction (the mean y error of (i), N = 2 at 0.05 N m: −9.4e-5 with it, −9.6e-5 without); led by the reference it leads the motion out of rest and through its reversals, as a friction feed-forward does (`host/controller/friction.py`) |
 | pad | sphere, radius 2 cm, 50 g, below the wrist F/T sensor | a soft fingertip pad |
 | pad sliding friction μ | 1.0 (robustness: 0.5) | silicone or polyurethane rubber on a dry hard surface: μ ≈ 0.5–1.2 (rubber friction; e.g. Persson, *Sliding Friction*, 2000) |
 | pad torsional friction | 0.003 m | Hertz contact of the soft pad: a = (3 F R / 4 E*)^(1/3) ≈ 5.5 mm at F = 15 N, R = 2 cm, E ≈ 1 MPa (silicone, ν = 0.5); full-slip torsional moment of a Hertz patch (3π/16) μ a F (K. L. Johnson, *Contact Mechanics*, 1985, Ch. 7) → 3e-3 m × F |
@@ -507,7 +507,8 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
         f"object slips > 3 cm in the grasp, a pad below {PAD_MIN_FORCE} N for > 50 ms while "
         f"the object is off the table, or it falls); any pad below {PAD_MIN_FORCE} N while "
         f"the object is held off the table (for (iii) after the impact window: the bounce "
-        f"at the impact is reported as `pad_contact_lost_impact_s`); the target (the object's displacement since the "
+        f"at the impact is reported as `pad_contact_lost_impact_s`); the target (the "
+        f"object's displacement since the "
         f"grasp against the cooperative set point's, ≤ {TARGET_TOL_M} m and "
         f"≤ {TARGET_TOL_RAD} rad); a contact detected before any pad touched; the pads' mean "
         f"normal force within ±{100 * SQUEEZE_TOL:.0f} % of the set point F and every pad "

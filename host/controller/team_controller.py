@@ -548,7 +548,7 @@ class TeamController:
         sub = self._subtask_state(obs, dyn)
         d, dq_r = self._laws(ref, sub)
         z = self._team_wrench(ref, obs, dyn, sub)
-        tau = self._torques(obs, dyn, z)
+        tau = self._torques(obs, dyn, z, sub, ref)
         Ee = self._VE_e.copy()
         lazy = tuple.__new__(_Lazy, (sub.r, sub.G, sub.Mci, sub.Sp, obs.h_m.copy(), dyn.A,
                                      obs.v.copy(), d, dq_r, obs.quat.copy(), z.copy(), dyn.X,
@@ -673,12 +673,19 @@ class TeamController:
         self._z_bot -= hr
         return z
 
-    def _torques(self, obs: TeamObservation, dyn: _Dyn, z: np.ndarray) -> np.ndarray:
+    def _torques(self, obs: TeamObservation, dyn: _Dyn, z: np.ndarray, sub: _Sub,
+                 ref: SubtaskReference) -> np.ndarray:
         """Step 5, the torques τ = Jᵀ h + N (b + τ_ns) = Jᵀ z + y, N y = y − Jᵀ Λ J M_q⁻¹ y,
-        plus the identified joint friction; raises ControllerError if they are not finite."""
+        plus the identified joint friction, led by the reference's joint velocity
+        q̇_ref,i = J_i^# W_i v_c^d = M_q⁻¹ J_iᵀ Λ_i W_i v_c^d (the dynamically consistent
+        inverse; Λ_i W_i is already in G); raises ControllerError if they are not finite."""
         tau = (dyn.Jt @ self._z3)[:, :, 0] + dyn.y
         if self.friction is not None:
-            tau = tau + self.friction.torque(obs.dq)
+            dq_ref = None
+            if self.friction.reference:
+                hw = sub.G[:, :, :6] @ np.asarray(ref.v_c_d, dtype=float)  # Λ_i W_i v_c^d
+                dq_ref = (dyn.X @ hw[:, :, None])[:, :, 0]
+            tau = tau + self.friction.torque(obs.dq, dq_ref)
         zt = self._zt
         if zt.shape[0] != tau.size:
             zt = self._zt = np.zeros(tau.size)
