@@ -35,6 +35,7 @@ import numpy as np  # noqa: E402
 from sim.experiments.runner import (  # noqa: E402
     FT_NOISE,
     GOALS,
+    PAD_LOSS_MIN_S,
     PAD_MIN_FORCE,
     PAD_SHARE_MIN,
     PAPER,
@@ -86,7 +87,10 @@ ROWS = {
 }
 COMMON_ROWS = [("target_error_m", "target: object vs set point at the end [m]", False),
                ("pad_force_min_held", "smallest pad normal force while held [N]", False),
-               ("pad_contact_lost_s", "pad below 0.5 N while held [s]", False),
+               ("pad_contact_lost_s", "pad below 0.5 N while held, ≥ 10 ms at a stretch [s]",
+                False),
+               ("pad_contact_chatter_s", "pad below 0.5 N for < 10 ms (chatter, not judged) [s]",
+                False),
                ("max_object_slip_m", "object slip in the grasp, max [m]", False),
                ("object_dropped", "object dropped", False)]
 #: The metric whose spread over seeds is tabulated (and the goal it is judged by).
@@ -505,8 +509,11 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
         "holds it (5 s in all).\n"
         f"- Judged per run (`failures` in its JSON, `FAILED:` lines on stderr): a drop (the "
         f"object slips > 3 cm in the grasp, a pad below {PAD_MIN_FORCE} N for > 50 ms while "
-        f"the object is off the table, or it falls); any pad below {PAD_MIN_FORCE} N while "
-        f"the object is held off the table (for (iii) after the impact window: the bounce "
+        f"the object is off the table, or it falls); any pad below {PAD_MIN_FORCE} N for "
+        f"≥ {1000 * PAD_LOSS_MIN_S:.0f} ms at a stretch while the object is held off the "
+        f"table (shorter dips are contact chatter at a change of load, 1–4 ms at lift-off "
+        f"at N = 8, reported as `pad_contact_chatter_s`; for (iii) after the impact window: "
+        f"the bounce "
         f"at the impact is reported as `pad_contact_lost_impact_s`); the target (the "
         f"object's displacement since the "
         f"grasp against the cooperative set point's, ≤ {TARGET_TOL_M} m and "

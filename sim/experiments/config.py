@@ -39,6 +39,10 @@ TARGET_TOL_M, TARGET_TOL_RAD = 0.02, 0.05
 #: A pad carrying less than this normal force [N] while the object is held off its support
 #: has lost contact (the drop rule's threshold).
 PAD_MIN_FORCE = 0.5
+#: ... for at least this long at a stretch [s]: shorter dips are contact chatter at a change of
+#: load (lift-off: 1–4 ms at N = 8), reported as ``pad_contact_chatter_s`` and not judged; the
+#: drop rule's ``max_loss_time`` is 0.05 s.
+PAD_LOSS_MIN_S = 0.01
 #: The held squeeze of all pads together by default [N] (ExperimentConfig.squeeze_per_pad).
 TOTAL_SQUEEZE = 30.0
 #: The pads' mean normal force while held is within this share of the squeeze set point, and

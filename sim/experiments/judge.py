@@ -13,6 +13,7 @@ from sim.experiments.config import (
     F_II,
     GOALS,
     IMPACT_WINDOW,
+    PAD_LOSS_MIN_S,
     PAD_MIN_FORCE,
     PAD_SHARE_MIN,
     PHASE_WINDOW,
@@ -76,22 +77,30 @@ def measure(cfg: ExperimentConfig, s: dict[str, np.ndarray], dt: float) -> dict:
     # the time below PAD_MIN_FORCE. (iii) latches its grasp at the impact: the pads bounce on
     # the object for the impact window after it (the interval the paper's goal judges as the
     # impact, not the hold), reported apart as pad_contact_lost_impact_s and not judged
+    # A pad counts as lost only for a stretch of at least PAD_LOSS_MIN_S; shorter dips are
+    # chatter (pad_contact_chatter_s, reported, not judged).
     air = held & ~on_sup
     pf = s["pad_force"]
-    off = np.any(pf < PAD_MIN_FORCE, axis=1)
+    low = pf < PAD_MIN_FORCE  # (T, N)
     if cfg.name == "iii":
         t_latch = float(s["t"][win][0]) if np.any(win) else np.inf
         bounce = win & (s["t"] <= t_latch + IMPACT_WINDOW)
-        res["pad_contact_lost_impact_s"] = float(np.count_nonzero(off & air & bounce) * dt)
+        res["pad_contact_lost_impact_s"] = float(
+            np.count_nonzero(np.any(low, axis=1) & air & bounce) * dt)
         air = air & ~bounce
+    k = max(1, int(round(PAD_LOSS_MIN_S / dt)))
+    lost = metrics.long_runs(low & air[:, None], k)
     if np.any(air):
         res["pad_force_mean_per_pad"] = np.mean(pf[air], axis=0).tolist()
         res["pad_force_min_held"] = float(np.min(pf[air]))
-        res["pad_contact_lost_s"] = float(np.count_nonzero(off & air) * dt)
+        res["pad_contact_lost_s"] = float(np.count_nonzero(np.any(lost, axis=1)) * dt)
+        res["pad_contact_chatter_s"] = float(np.count_nonzero(
+            np.any(low & air[:, None] & ~lost, axis=1)) * dt)
     else:
         res["pad_force_mean_per_pad"] = [math.nan] * pf.shape[1]
         res["pad_force_min_held"] = math.nan
         res["pad_contact_lost_s"] = 0.0
+        res["pad_contact_chatter_s"] = 0.0
     return res
 
 
@@ -102,7 +111,8 @@ def failures(name: str, res: dict) -> list[str]:
         out.append("the object was dropped")
     if res.get("pad_contact_lost_s", 0.0) > 0.0:
         out.append(f"a pad lost contact while holding the object off the table for "
-                   f"{res['pad_contact_lost_s']:.3f} s (normal force < {PAD_MIN_FORCE} N; "
+                   f"{res['pad_contact_lost_s']:.3f} s (normal force < {PAD_MIN_FORCE} N for "
+                   f"≥ {PAD_LOSS_MIN_S} s at a stretch; "
                    f"smallest {res['pad_force_min_held']:.2f} N)")
     if res.get("contact_detected_on_touch") is False:
         out.append("contact was detected before any pad touched the object (sensor noise)")

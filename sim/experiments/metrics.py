@@ -39,6 +39,21 @@ def window_peak(t: np.ndarray, e: np.ndarray, t0: float, t1: float) -> np.ndarra
     return signed_peak(e[sel])
 
 
+def long_runs(mask: np.ndarray, min_len: int) -> np.ndarray:
+    """The samples of ``mask`` (T,) or (T, N) that lie in a run of at least ``min_len``
+    consecutive True samples (per column): same shape, bool."""
+    m = np.asarray(mask, dtype=bool)
+    flat = m.reshape(m.shape[0], -1)
+    out = np.zeros_like(flat)
+    for j in range(flat.shape[1]):
+        col = flat[:, j].astype(np.int8)
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], col, [0]])))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):
+            if b - a >= min_len:
+                out[a:b, j] = True
+    return out.reshape(m.shape)
+
+
 def object_dropped(
     held: np.ndarray,
     obj_z: np.ndarray,

@@ -82,3 +82,24 @@ def test_iii_judges_the_hold_after_the_impact_and_reports_the_bounce() -> None:
     assert late["pad_contact_lost_impact_s"] == 0.0
     assert late["pad_contact_lost_s"] == pytest.approx(0.02, abs=2e-3)
     assert any("lost contact" in f for f in judge.failures("iii", late))
+
+
+def test_a_few_milliseconds_of_chatter_are_reported_not_judged() -> None:
+    import numpy as np
+
+    from sim.experiments import judge, metrics
+    from sim.experiments.config import PAD_LOSS_MIN_S, ExperimentConfig
+
+    m = np.zeros((12, 2), dtype=bool)
+    m[2:5, 0] = True  # 3 samples
+    m[6:12, 1] = True  # 6 samples, to the end
+    np.testing.assert_array_equal(metrics.long_runs(m, 4)[:, 0], np.zeros(12, dtype=bool))
+    np.testing.assert_array_equal(metrics.long_runs(m, 4)[:, 1], m[:, 1])
+    np.testing.assert_array_equal(metrics.long_runs(m, 3), m)
+
+    cfg = ExperimentConfig(name="iii", n_robots=4)
+    dip = PAD_LOSS_MIN_S * 0.4  # 4 ms at the default 10 ms
+    r = judge.measure(cfg, _iii_series(1.0, 1.0 + dip), 1e-3)
+    assert r["pad_contact_lost_s"] == 0.0
+    assert r["pad_contact_chatter_s"] == pytest.approx(dip, abs=1.5e-3)
+    assert not any("lost contact" in f for f in judge.failures("iii", r))
