@@ -88,8 +88,8 @@ def measure(cfg: ExperimentConfig, s: dict[str, np.ndarray], dt: float) -> dict:
         res["pad_contact_lost_impact_s"] = float(
             np.count_nonzero(np.any(low, axis=1) & air & bounce) * dt)
         air = air & ~bounce
-    k = max(1, int(round(PAD_LOSS_MIN_S / dt)))
-    lost = metrics.long_runs(low & air[:, None], k)
+    n_min = max(1, int(round(PAD_LOSS_MIN_S / dt)))
+    lost = metrics.long_runs(low & air[:, None], n_min)
     if np.any(air):
         res["pad_force_mean_per_pad"] = np.mean(pf[air], axis=0).tolist()
         res["pad_force_min_held"] = float(np.min(pf[air]))
