@@ -345,6 +345,15 @@ NOTES_LARGE_N = """## What limits N = 6 and 8
   after the impact window (0.2 s after the latch, the interval the paper's goal judges as the
   impact); the bounce is reported apart, as `pad_contact_lost_impact_s` (0.045 s at N = 8,
   seed 0), and is not a failure.
+- **Joint friction of 0.05 N m (ten times the default) is where the friction model stops.**
+  Read from the measured joint velocity, the compensation did nothing for a joint held at
+  rest by its dry friction (the mean y error of (i) at N = 2: −9.4e-5 m/s with it, −9.6e-5
+  without); led by the reference's joint velocity (`host/controller/friction.py`) it gives
+  −6.9e-5 there, and (ii) at N = 2 now meets its goals (peak 0.023 → 0.016 rad/s). (i) at
+  N = 2 and 4 (mean y) and (ii) at N = 4 (peak 0.025) still miss. With the model exact (100 %
+  of the plant's friction instead of 80 %) (i) N = 2 gives −3.3e-5 (bound 2.3e-5) and (ii)
+  N = 4 a peak of 0.0036 (met): the part of the friction the model does not know is what
+  stops them. Integral action on the task error, or a disturbance observer, was not tried.
 - **Heavy objects at N = 2: the object turns about the line through the two contacts.** Two
   point contacts hold the object about that line only by their torsional friction
   (3e-3 m × 15 N ≈ 0.045 N m per pad), so from ≈ 2 kg on the lift turns the object by more
