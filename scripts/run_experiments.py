@@ -32,7 +32,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sim.experiments.runner import (  # noqa: E402
+from sim.experiments.config import (  # noqa: E402
     FT_NOISE,
     GOALS,
     PAD_LOSS_MIN_S,
@@ -44,8 +44,8 @@ from sim.experiments.runner import (  # noqa: E402
     TARGET_TOL_RAD,
     WINDOWS,
     ExperimentConfig,
-    run_experiment,
 )
+from sim.experiments.runner import run_experiment  # noqa: E402
 from sim.team.lwr import ArmParams  # noqa: E402
 
 NAMES = ("i", "ii", "iii")
@@ -83,14 +83,15 @@ ROWS = {
             ("manipulation_error_mean_whole_run",
              "whole run: mean abs. relative error from the first contact on [m/s]", False),
             ("pad_contact_lost_impact_s",
-             "pad below 0.5 N in the impact window, off the table (not judged) [s]", False)],
+             f"pad below {PAD_MIN_FORCE} N in the impact window, off the table (not judged) "
+             "[s]", False)],
 }
 COMMON_ROWS = [("target_error_m", "target: object vs set point at the end [m]", False),
                ("pad_force_min_held", "smallest pad normal force while held [N]", False),
-               ("pad_contact_lost_s", "pad below 0.5 N while held, ≥ 10 ms at a stretch [s]",
-                False),
-               ("pad_contact_chatter_s", "pad below 0.5 N for < 10 ms (chatter, not judged) [s]",
-                False),
+               ("pad_contact_lost_s", f"pad below {PAD_MIN_FORCE} N while held, "
+                f"≥ {1000 * PAD_LOSS_MIN_S:.0f} ms at a stretch [s]", False),
+               ("pad_contact_chatter_s", f"pad below {PAD_MIN_FORCE} N for "
+                f"< {1000 * PAD_LOSS_MIN_S:.0f} ms (chatter, not judged) [s]", False),
                ("max_object_slip_m", "object slip in the grasp, max [m]", False),
                ("object_dropped", "object dropped", False)]
 #: The metric whose spread over seeds is tabulated (and the goal it is judged by).

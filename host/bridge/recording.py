@@ -28,7 +28,7 @@ import threading
 import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Self
 
 import numpy as np
 from mcap.reader import make_reader
@@ -207,7 +207,38 @@ def session_metadata(time_origin_ns: int) -> dict[str, str]:
 
 # ---------------------------------------------------------------- writing
 
-class Recorder:
+class RecorderBase:
+    """What every recorder shares (`Recorder`, and `host.bridge.recording_process`'s one):
+    the operator channel, the per-channel counts and the context manager. A subclass sets
+    ``_lock`` and ``_counts`` and implements ``write`` and ``close``."""
+
+    _lock: threading.Lock
+    _counts: dict[str, int]
+
+    def write(self, channel: str, t: float, message: Any) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def write_operator(self, sample: OperatorSample, t: float | None = None) -> None:
+        """Record an operator sample on /operator (t defaults to the sample's receipt time)."""
+        self.write(OPERATOR_CHANNEL, sample.receipt_time if t is None else t, sample)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages recorded per channel so far."""
+        with self._lock:
+            return dict(self._counts)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Recorder(RecorderBase):
     """Writes one MCAP recording. A context manager; thread-safe `write`; idempotent close.
 
     path: the .mcap file to create (parent folders are created).
@@ -312,16 +343,6 @@ class Recorder:
             if self._file is not None:
                 self._file.flush()  # finished chunks reach the OS (a no-op most of the time)
 
-    def write_operator(self, sample: OperatorSample, t: float | None = None) -> None:
-        """Record an operator sample on /operator (t defaults to the sample's receipt time)."""
-        self.write(OPERATOR_CHANNEL, sample.receipt_time if t is None else t, sample)
-
-    @property
-    def counts(self) -> dict[str, int]:
-        """Messages written per channel so far."""
-        with self._lock:
-            return dict(self._counts)
-
     @property
     def closed(self) -> bool:
         return self._writer is None
@@ -340,12 +361,6 @@ class Recorder:
                 f.close()
         log.info("recording %s closed: %d messages on %d channels", self.path,
                  sum(self._counts.values()), len(self._counts))
-
-    def __enter__(self) -> Recorder:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def __del__(self) -> None:  # last resort: never leave a file without its footer
         try:

@@ -36,10 +36,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import IO, Any
 
-from host.bridge.operators.base import OperatorSample
 from host.bridge.recording import (
-    OPERATOR_CHANNEL,
     Recorder,
+    RecorderBase,
     RecordingError,
     _check_channel,
     time_to_ns,
@@ -50,7 +49,7 @@ __all__ = ["RecorderProcess"]
 _FRAME = struct.Struct("<I")  # little-endian payload length [B]
 
 
-class RecorderProcess:
+class RecorderProcess(RecorderBase):
     """A `Recorder` whose encoding and writing run in a child process (module docstring).
 
     Takes the `Recorder`'s arguments (path, metadata, compression, chunk_size,
@@ -153,10 +152,6 @@ class RecorderProcess:
         """`Recorder.write_json` (a message of plain JSON types only), in the child."""
         self._write("write_json", channel, t, message)
 
-    def write_operator(self, sample: OperatorSample, t: float | None = None) -> None:
-        """Record an operator sample on /operator (t defaults to the sample's receipt time)."""
-        self.write(OPERATOR_CHANNEL, sample.receipt_time if t is None else t, sample)
-
     def _write(self, op: str, channel: str, t: float, message: Any) -> None:
         _check_channel(channel)
         time_to_ns(t)
@@ -169,12 +164,6 @@ class RecorderProcess:
     def _require_open(self) -> None:
         if self._closed:
             raise RecordingError(f"recording {self.path} is closed")
-
-    @property
-    def counts(self) -> dict[str, int]:
-        """Messages handed over per channel so far."""
-        with self._lock:
-            return dict(self._counts)
 
     @property
     def closed(self) -> bool:
@@ -220,12 +209,6 @@ class RecorderProcess:
                 f.close()
             except OSError:
                 pass
-
-    def __enter__(self) -> RecorderProcess:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def __del__(self) -> None:  # last resort: the child finishes the file when its input ends
         try:

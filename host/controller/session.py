@@ -133,7 +133,6 @@ from host.controller.team_controller import TeamController
 
 log = logging.getLogger(LOGGER)
 
-
 __all__ = [
     "SessionConfig", "TeleopSession", "Butterworth", "butter_sos", "sos_step",
     "finger_velocities", "engage_update", "squeeze_forces", "first_order_hold",

@@ -16,7 +16,6 @@ __all__ = ["finger_velocities", "engage_update", "squeeze_forces", "thimble_fram
            "pad_offset", "OperatorWatch", "operator_status", "pace", "busy_figures"]
 
 
-
 def pace(lag_s: float, jitter_s: float) -> tuple[float, float]:
     """The pacing decision at an operator tick for a lag ``lag_s`` of session time behind the
     wall clock (negative: ahead): (sleep [s], stall [s]). Ahead: sleep the difference. Behind by

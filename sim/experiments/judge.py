@@ -35,6 +35,9 @@ def measure(cfg: ExperimentConfig, s: dict[str, np.ndarray], dt: float) -> dict:
     on_sup = s["on_support"].astype(bool)
     dropped = metrics.object_dropped(held, s["obj_z"], s["obj_offset"], s["pad_force"], on_sup,
                                      dt, min_force=PAD_MIN_FORCE)
+    # (iii): the impact window after the latch (judged as the impact, not as the hold)
+    t_latch = float(s["t"][win][0]) if np.any(win) else np.inf
+    bounce = win & (s["t"] <= t_latch + IMPACT_WINDOW)
     res: dict = {"paper_window": WINDOWS[cfg.name],
                  "paper_window_s": float(np.count_nonzero(win) * dt),
                  "whole_run_s": float(np.count_nonzero(whole | (ph <= 0)) * dt)}
@@ -62,8 +65,7 @@ def measure(cfg: ExperimentConfig, s: dict[str, np.ndarray], dt: float) -> dict:
         res["object_angular_velocity_error_rms_whole_run"] = float(metrics.rms(eo[whole])[0])
     else:
         e = s["v_r"] - s["v_r_d"]  # (T, N−1) along the pair lines
-        t_latch = float(s["t"][win][0]) if np.any(win) else np.inf
-        impact = (ph == 0) | (win & (s["t"] <= t_latch + IMPACT_WINDOW))
+        impact = (ph == 0) | bounce
         res.update(metrics.experiment_iii(e[ph < 0], s["v_r_d"][ph < 0], e[impact],
                                           e[win], s["squeeze"][win]))
         res["pad_force_mean"] = float(np.mean(s["pad_force"][win]))
@@ -73,18 +75,15 @@ def measure(cfg: ExperimentConfig, s: dict[str, np.ndarray], dt: float) -> dict:
     res["joint_limit_margin_min_rad"] = float(np.min(s["margin"]))
     res["object_dropped"] = bool(dropped)
     res["max_object_slip_m"] = float(np.max(s["obj_offset"][held])) if np.any(held) else 0.0
-    # the pads while the object is held off its support: per pad, the mean normal force and
-    # the time below PAD_MIN_FORCE. (iii) latches its grasp at the impact: the pads bounce on
-    # the object for the impact window after it (the interval the paper's goal judges as the
-    # impact, not the hold), reported apart as pad_contact_lost_impact_s and not judged
-    # A pad counts as lost only for a stretch of at least PAD_LOSS_MIN_S; shorter dips are
-    # chatter (pad_contact_chatter_s, reported, not judged).
+    # The pads while the object is held off its support: per pad, the mean normal force and
+    # the time below PAD_MIN_FORCE, counted as lost only for a stretch of at least
+    # PAD_LOSS_MIN_S (shorter dips are chatter: pad_contact_chatter_s, reported, not judged).
+    # (iii) latches its grasp at the impact and the pads bounce for the impact window after
+    # it: reported apart as pad_contact_lost_impact_s, not judged.
     air = held & ~on_sup
     pf = s["pad_force"]
     low = pf < PAD_MIN_FORCE  # (T, N)
     if cfg.name == "iii":
-        t_latch = float(s["t"][win][0]) if np.any(win) else np.inf
-        bounce = win & (s["t"] <= t_latch + IMPACT_WINDOW)
         res["pad_contact_lost_impact_s"] = float(
             np.count_nonzero(np.any(low, axis=1) & air & bounce) * dt)
         air = air & ~bounce

@@ -89,13 +89,8 @@ def object_dropped(
     if np.any(held & (obj_offset > max_offset)):
         return True
     lost = held & ~on_support & (np.count_nonzero(pad_force >= min_force, axis=1) < 2)
-    run = 0
     limit = max(1, int(round(max_loss_time / dt)))
-    for x in lost:
-        run = run + 1 if x else 0
-        if run > limit:
-            return True
-    return False
+    return bool(long_runs(lost, limit + 1).any())  # longer than max_loss_time
 
 
 def experiment_i(t: np.ndarray, e_v: np.ndarray, e_vr: np.ndarray, t_end: float) -> dict:

@@ -88,7 +88,6 @@ from sim.experiments.config import (  # the configuration, re-exported for the r
     F_I,
     FT_NOISE,
     GOALS,
-    PAD_LOSS_MIN_S,
     PAD_MIN_FORCE,
     PAD_SHARE_MIN,
     PAPER,
@@ -528,7 +527,6 @@ def _run_iii(run: _Run) -> None:
 
 __all__ = ["ExperimentConfig", "ExperimentError", "run_experiment", "goal_check", "failures",
            "PAPER", "WINDOWS", "GOALS", "EXPERIMENTS", "FT_NOISE", "PAD_MIN_FORCE",
-           "PAD_LOSS_MIN_S", "PAD_SHARE_MIN", "SQUEEZE_TOL", "TARGET_TOL_M", "TARGET_TOL_RAD",
-           "TOTAL_SQUEEZE",
+           "PAD_SHARE_MIN", "SQUEEZE_TOL", "TARGET_TOL_M", "TARGET_TOL_RAD", "TOTAL_SQUEEZE",
            "profile_i", "profile_ii", "profile_iii_manip", "min_jerk", "closing_pattern",
            "squeeze_pattern", "squeeze_moments", "SubtaskReference", "SensorNoise"]
