@@ -239,9 +239,11 @@ class Host:
     def command(self, alpha: float = 0.0, beta: float = 0.0, d: float = 0.0,
                 ttl: float = 1.0, **kw: Any) -> Command:
         self.seq += 1
+        st = self.latest()
         c = Command(device_id=kw.pop("device_id", self.device_id), seq=kw.pop("seq", self.seq),
                     t_host=kw.pop("t_host", time.monotonic()), alpha=alpha, beta=beta, d=d,
-                    ttl=ttl, mode=kw.pop("mode", CommandMode.POSE), **kw)
+                    ttl=ttl, mode=kw.pop("mode", CommandMode.POSE),
+                    epoch=kw.pop("epoch", st.epoch if st is not None else 0), **kw)
         self.link.send(c)
         return c
 

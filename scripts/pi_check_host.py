@@ -90,7 +90,8 @@ def check(port: int, pid: int | None, timeout: float) -> int:
                 seq += 1
                 for i, link in zip(IDS, links, strict=True):
                     link.send(Command(device_id=i, seq=seq, t_host=time.monotonic(),
-                                      alpha=0.0, beta=0.0, d=0.001 * i, ttl=0.5))
+                                      alpha=0.0, beta=0.0, d=0.001 * i, ttl=0.5,
+                                      epoch=link.epoch))
                 time.sleep(0.01)
         finally:
             for link in links:

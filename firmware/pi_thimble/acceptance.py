@@ -12,6 +12,11 @@ Rules, in the order they are checked (the first that fails names the reason):
    0 < ttl ≤ 10 s, 0 ≤ force_target ≤ 50 N, a known mode, seq a u32). Values inside the envelope
    but beyond the device's own limits are *not* rejected: pi_thimble.limits saturates and flags
    them (never clipped silently).
+3a. ``WRONG_EPOCH``: the command does not echo the device's current epoch (a random u32 the
+   device draws at start and after every idle spell of ``resync_s``, and publishes in every
+   State and Info). So a frame recorded in another session of the device — before a restart
+   or before an idle spell — is refused whatever its seq, t_host and ttl, and the first command
+   after an idle spell or a restart is judged only against what this epoch has seen.
 4. Series (``DUPLICATE``, ``STALE``): commands come in *series*, one per sender run (seq + 1
    per command, t_host the sender's monotonic clock: within a series both grow together). The
    device remembers up to four: the *current* one (of the last accepted command) and up to
@@ -29,20 +34,27 @@ Rules, in the order they are checked (the first that fails names the reason):
    - is *later* than it otherwise (``t_host > t₀`` with a seq jump — far ahead, or back: a
      restarted sender — or a t_host ahead of the clock estimate by more than ``FUTURE_S``).
 
-   The command is first compared with the series that can be the host's (*plausible*): the
-   one that accepted the most commands (of equal ones the older), and every other that has
-   accepted more than one command and whose last t_host is not more than ``AHEAD_S`` (30 ms)
-   ahead of that one's clock. In most-recently-used order: the first plausible series it
-   continues takes it; the first that calls it STALE or DUPLICATE rejects it. A command later
-   than every plausible series may continue one of the others (a lone command, a series far
-   ahead); one that is STALE or DUPLICATE against such a series is rejected too, unless that
-   series is a lone command far ahead (an outlier from the future: ignored); otherwise it is
-   accepted at once as a new series (the least recently used lone command ahead of the
-   clock, else lone command, else series is forgotten to make room). A command equal to any
-   series' last (seq and t_host) is a DUPLICATE.
+   A command is first judged against the longest series (the one that accepted the most
+   commands, of equal ones the older: the series *in control*): it goes into it when it
+   continues it, and is rejected when that series calls it STALE or DUPLICATE (a replay of the
+   host's own commands). So no other series — one at or near the ahead bound, many interleaved
+   ones — can call the next command of the series in control STALE. A command later than the
+   series in control is then compared, in most-recently-used order, with the other series
+   that can be the host's (*plausible*: more than one command, and a last t_host not more than
+   ``AHEAD_S`` (30 ms) ahead of the longest one's clock): the first it continues takes it, the
+   first that calls it STALE or DUPLICATE rejects it. A command later than every plausible
+   series may continue one of the others (a lone command, a series far ahead); one that is
+   STALE or DUPLICATE against such a series is rejected too, unless that series is a lone
+   command far ahead (an outlier from the future: ignored); otherwise it is accepted at once
+   as a new series (the least
+   recently used lone command ahead of the clock, else lone command, else series other than
+   the longest is forgotten to make room: the series in control is never pushed out of
+   memory). A command equal to any series' last (seq and t_host) is a DUPLICATE.
 
    Consequences: a lone outlier (seq + 100000, t_host + 1000 s, a seq behind with a later
-   t_host) is applied once, and the host's next command continues the host's series; a forged
+   t_host) is applied once (:attr:`Accepted.in_control` False: the device keeps the still
+   valid command of the series in control and goes back to it when the outlier's ttl ends),
+   and the host's next command continues the host's series; a forged
    command that continues the host's series (its next seq, a t_host at most ``FUTURE_S``
    ahead of the host's clock estimate) holds the host's own commands off until their t_host
    passes it (≤ 5 ms plus the delay jitter: one command at 100 Hz); a restarted host on the
@@ -64,7 +76,8 @@ Rules, in the order they are checked (the first that fails names the reason):
    ``resync_s`` has no offset to go by and is judged by the 1 ms alone.
 
 After ``resync_s`` without an accepted command every series is forgotten and the next valid
-command is accepted as the first.
+command is accepted as the first; the device draws a new epoch at that moment, so nothing sent
+before the idle spell is accepted after it.
 """
 
 from __future__ import annotations
@@ -159,6 +172,9 @@ class Accepted:
     state: AcceptState
     age: float  #: age judged against the ttl: measured lower bound + MIN_AGE_S [s]
     new_series: bool = False  #: it started a new series
+    #: it went into the series in control (the longest, after this command): False for an
+    #: outlier, whose own ttl must not shorten the hold of the controlling series' command
+    in_control: bool = True
 
 
 def seq_newer(seq: int, last: int) -> bool:
@@ -186,10 +202,12 @@ def _fit(cmd: Command, t_rx: float, s: Series, drift_rate: float) -> int | Rejec
 
 
 def check(cmd: Command, t_rx: float, device_id: int, state: AcceptState, *,
-          resync_s: float = 1.0, drift_rate: float = 1e-3) -> Reject | Accepted:
+          epoch: int | None = None, resync_s: float = 1.0, drift_rate: float = 1e-3
+          ) -> Reject | Accepted:
     """Accept or reject one command received at ``t_rx`` [s, device monotonic clock].
 
-    Returns a :class:`Reject` reason, or :class:`Accepted` with the next state.
+    ``epoch``: the device's current epoch (None: not checked). Returns a :class:`Reject`
+    reason, or :class:`Accepted` with the next state.
     """
     if cmd.device_id != device_id:
         return Reject.WRONG_DEVICE
@@ -198,6 +216,8 @@ def check(cmd: Command, t_rx: float, device_id: int, state: AcceptState, *,
             return Reject.NOT_FINITE
     if not _in_envelope(cmd):
         return Reject.OUT_OF_RANGE
+    if epoch is not None and cmd.epoch != epoch:
+        return Reject.WRONG_EPOCH
 
     cur = state.current
     if cur is not None and t_rx - cur.t_rx > resync_s:
@@ -222,23 +242,33 @@ def check(cmd: Command, t_rx: float, device_id: int, state: AcceptState, *,
         longest = max(known, key=lambda k: (k.count, -k.t_rx))
         live = [k for k in known
                 if k is longest or not _discountable(k, longest, drift_rate)]
-        for k in live:
-            v = _fit(cmd, t_rx, k, drift_rate)
-            if v == _FITS:
-                into = k
-                break
-            if v != _NEW:
-                return v  # type: ignore[return-value]
-        else:  # later than every live series: it may continue a passed-over one
-            for k in known:
-                if k in live:
+        # a command that continues a series goes into it, the longest first: no other
+        # series (ahead of its clock, or many interleaved ones) can call it STALE
+        v = _fit(cmd, t_rx, longest, drift_rate)
+        if v == _FITS:
+            into = longest
+        elif v != _NEW:
+            return v  # type: ignore[return-value]  # a replay of the series in control
+        else:  # later than the series in control: the other plausible ones, then the rest
+            for k in live:
+                if k is longest:
                     continue
                 v = _fit(cmd, t_rx, k, drift_rate)
                 if v == _FITS:
                     into = k
                     break
-                if v != _NEW and (k.count > 1 or not _ahead(k, longest, drift_rate)):
-                    return v  # type: ignore[return-value]  # a replay of a plausible series
+                if v != _NEW:
+                    return v  # type: ignore[return-value]
+            else:  # later than every live series: it may continue a passed-over one
+                for k in known:
+                    if k in live:
+                        continue
+                    v = _fit(cmd, t_rx, k, drift_rate)
+                    if v == _FITS:
+                        into = k
+                        break
+                    if v != _NEW and (k.count > 1 or not _ahead(k, longest, drift_rate)):
+                        return v  # type: ignore[return-value]  # a replay of a plausible one
     if into is not None:
         keep = tuple(k for k in known if k is not into)
     else:
@@ -266,7 +296,9 @@ def _accept(cmd: Command, t_rx: float, sample: float, into: Series | None,
         return Reject.EXPIRED
     new = Series(seq=cmd.seq, t_host=cmd.t_host, t_rx=t_rx, offset=offset,
                  count=1 if into is None else into.count + 1)
-    return Accepted(AcceptState(current=new, others=keep), age, new_series=into is None)
+    in_control = all(new.count >= k.count for k in keep)
+    return Accepted(AcceptState(current=new, others=keep), age, new_series=into is None,
+                    in_control=in_control)
 
 
 def _ahead(s: Series, longest: Series, drift_rate: float) -> bool:
@@ -285,12 +317,14 @@ def _discountable(s: Series, longest: Series, drift_rate: float) -> bool:
 def _evict(known: tuple[Series, ...], drift_rate: float) -> tuple[Series, ...]:
     """The ``OTHERS`` series to keep beside a new one (most recently used first). When there
     are more, the one dropped is the least recently used of: the lone commands ahead of the
-    longest series' clock, else the lone commands, else all."""
+    longest series' clock, else the lone commands, else every series but the longest (the
+    series in control is never forgotten to make room)."""
     if len(known) <= OTHERS:
         return known
     longest = max(known, key=lambda k: (k.count, -k.t_rx))
-    singles = [k for k in known if k.count == 1]
-    pool = [k for k in singles if _ahead(k, longest, drift_rate)] or singles or list(known)
+    singles = [k for k in known if k.count == 1 and k is not longest]
+    pool = [k for k in singles if _ahead(k, longest, drift_rate)] or singles or [
+        k for k in known if k is not longest]
     drop = min(pool, key=lambda k: k.t_rx)
     return tuple(k for k in known if k is not drop)
 

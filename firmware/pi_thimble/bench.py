@@ -288,7 +288,8 @@ def peer_main(argv: list[str]) -> int:
             ph = 2.0 * math.pi * 0.5 * (t - t0)
             link.send(Command(device_id=a.device_id, seq=sent, t_host=t,
                               alpha=0.2 * math.sin(ph), beta=0.2 * math.cos(ph),
-                              d=0.002 + 0.0015 * math.sin(ph), ttl=0.2))
+                              d=0.002 + 0.0015 * math.sin(ph), ttl=0.2,
+                              epoch=link.epoch))
             sent += 1
             t_next += period
             stop.wait(max(0.0, t_next - time.monotonic()))

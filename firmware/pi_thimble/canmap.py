@@ -2,7 +2,7 @@
 
 Arbitration id (29 bits)::
 
-    bits 28..26  protocol version (1)
+    bits 28..26  protocol version (2)
     bits 25..24  kind: 0 COMMAND, 1 INFO_REQUEST, 2 STATE, 3 INFO   (lower id wins: commands
                  pre-empt states on a busy bus)
     bits 23..20  group tag: seq & 0xF (Info: the sender's 4-bit counter)
@@ -15,10 +15,11 @@ takes the frames of one (device, kind) in index order and drops the group when a
 missing, repeated or from another tag (BAD_LENGTH). Fields travel fixed point where binary32
 would waste bytes; the quanta are far below what the hardware resolves::
 
-    COMMAND, 3 frames
+    COMMAND, 4 frames
       0: seq u32 | ttl u16 [ms] | mode u8 | reserved u8
       1: t_host f64 [s]
       2: alpha i16 [1e-4 rad] | beta i16 [1e-4 rad] | d u16 [1e-6 m] | force_target u16 [1e-3 N]
+      3: epoch u32 | reserved u32
     INFO_REQUEST, 1 frame
       0: seq u32 | reserved u32
     STATE, 6 frames
@@ -27,12 +28,12 @@ would waste bytes; the quanta are far below what the hardware resolves::
       2: force f32 [N] | alpha i16 [1e-4 rad] | beta i16 [1e-4 rad]
       3: d u16 [1e-6 m] | pulse0 u16 [0.1 µs] | pulse1 u16 | pulse2 u16
       4: mode u8 | reason u8 | flags u8 | counter slot u8 | counter value u32
-      5: force_target u16 [1e-3 N] | force_max u16 [1e-3 N] | reserved u32
-    INFO, 12 frames: the message's canonical bytes (pi_thimble.protocol.encode), zero padded
+      5: force_target u16 [1e-3 N] | force_max u16 [1e-3 N] | epoch u32
+    INFO, 13 frames: the message's canonical bytes (pi_thimble.protocol.encode), zero padded
 
-A State carries one of its 13 counters per group (slot k: rejected[k] for k < 11, 11 the
-watchdog trips, 12 the overruns; the sender uses slot = seq % 13), so a receiver holds the full
-set after 13 consecutive states (0.13 s at 100 Hz); counters not yet seen read 0. Decoded
+A State carries one of its 14 counters per group (slot k: rejected[k] for k < 12, 12 the
+watchdog trips, 13 the overruns; the sender uses slot = seq % 14), so a receiver holds the full
+set after 14 consecutive states (0.14 s at 100 Hz); counters not yet seen read 0. Decoded
 messages pass the same range checks as :func:`pi_thimble.protocol.decode`.
 """
 
@@ -94,7 +95,7 @@ KIND_OF: Final[dict[type, CanKind]] = {
     Info: CanKind.INFO,
 }
 GROUP_FRAMES: Final[dict[CanKind, int]] = {
-    CanKind.COMMAND: 3,
+    CanKind.COMMAND: 4,
     CanKind.INFO_REQUEST: 1,
     CanKind.STATE: 6,
     CanKind.INFO: -(-SIZE[Info] // DATA_BYTES),
@@ -152,10 +153,11 @@ def parse_id(arbitration_id: int) -> CanId:
 
 
 def device_filter(device_id: int) -> dict:
-    """A python-can filter that passes this protocol version's frames of one device."""
+    """A python-can filter that passes one device's frames, of every protocol version (a frame
+    of another version is then counted BAD_VERSION and named, not dropped unseen)."""
     return {
         "can_id": make_id(CanKind.COMMAND, 0, 0, device_id),
-        "can_mask": 0x7 << 26 | DEVICE_MASK,
+        "can_mask": DEVICE_MASK,
         "extended": True,
     }
 
@@ -194,6 +196,7 @@ def to_frames(msg: Message, *, tag: int | None = None, slot: int | None = None) 
                 _q("d", msg.d, D_Q, 0, 0xFFFF, D_MAX),
                 _q("force_target", msg.force_target, FORCE_TARGET_Q, 0, 0xFFFF),
             ),
+            _REQ0.pack(msg.epoch, 0),
         ]
     elif isinstance(msg, InfoRequest):
         t = msg.seq & 0xF
@@ -219,7 +222,7 @@ def to_frames(msg: Message, *, tag: int | None = None, slot: int | None = None) 
             ),
             _ST4.pack(int(msg.mode), int(msg.reason), int(msg.flags), k, counters[k]),
             _ST5.pack(_q("force_target", msg.force_target, FORCE_TARGET_Q, 0, 0xFFFF),
-                      _q("force_max", msg.force_max, FORCE_TARGET_Q, 0, 0xFFFF), 0),
+                      _q("force_max", msg.force_max, FORCE_TARGET_Q, 0, 0xFFFF), msg.epoch),
         ]
     else:
         t = 0 if tag is None else tag & 0xF
@@ -324,12 +327,14 @@ class CanReassembler:
             seq, ttl_ms, mode, res = _CMD0.unpack(chunks[0])
             (t_host,) = _F64.unpack(chunks[1])
             a, b, d, ft = _CMD2.unpack(chunks[2])
+            epoch, res3 = _REQ0.unpack(chunks[3])
             self._check_tag(cid, seq)
             _reserved(res)
+            _reserved(res3)
             msg: Message = Command(
                 device_id=dev, seq=seq, t_host=t_host, alpha=a * ANGLE_Q, beta=b * ANGLE_Q,
                 d=d * D_Q, ttl=ttl_ms * TTL_Q, mode=_enum(CommandMode, "mode", mode),
-                force_target=ft * FORCE_TARGET_Q,
+                force_target=ft * FORCE_TARGET_Q, epoch=epoch,
             )
         elif kind is CanKind.INFO_REQUEST:
             seq, res = _REQ0.unpack(chunks[0])
@@ -342,8 +347,7 @@ class CanReassembler:
             force, a, b = _ST2.unpack(chunks[2])
             d, p0, p1, p2 = _ST3.unpack(chunks[3])
             mode, reason, flags, slot, value = _ST4.unpack(chunks[4])
-            ft, fmax, res5 = _ST5.unpack(chunks[5])
-            _reserved(res5)
+            ft, fmax, epoch = _ST5.unpack(chunks[5])
             self._check_tag(cid, seq)
             if slot >= N_COUNTERS:
                 raise ProtocolError(
@@ -358,7 +362,7 @@ class CanReassembler:
                 pulses_us=(p0 * PULSE_Q, p1 * PULSE_Q, p2 * PULSE_Q),
                 mode=_enum(Mode, "mode", mode), reason=_enum(ModeReason, "reason", reason),
                 flags=StateFlags(flags), force_target=ft * FORCE_TARGET_Q,
-                force_max=fmax * FORCE_TARGET_Q,
+                force_max=fmax * FORCE_TARGET_Q, epoch=epoch,
             )
             validate(msg)  # before the counter table is touched
             table = self._counters.pop(dev, None) or [0] * N_COUNTERS

@@ -9,6 +9,17 @@ link's receive thread checks it (:mod:`pi_thimble.acceptance`), limits it
 period, so hardware access never overlaps. The loop also wakes exactly at the watchdog deadline
 and publishes a State at once whenever the mode changes.
 
+Freshness: the device draws a random *epoch* (u32) at start and again after every idle spell
+(``safety.resync_s`` without an accepted command); every State and Info carries it and every
+Command must echo it (acceptance: ``WRONG_EPOCH`` otherwise), so nothing recorded before a
+restart or an idle spell is accepted after it.
+
+The command in force: an accepted command that did not go into the series in control (an
+outlier, :attr:`pi_thimble.acceptance.Accepted.in_control`), or one of that series with a
+shorter hold than its predecessor, is applied for its own hold (min(watchdog, ttl)); when that
+ends before the hold of the controlling series' last command, the device goes back to that
+command instead of tripping the watchdog. So a short ttl expires only its own command.
+
 Path of a command to a servo: acceptance → limit_pose (workspace, saturation flagged) →
 safety machine (mode, safe ramp) → rate_limit_pose (ACTIVE only; the safe ramp has its own,
 bounded duration) → inverse kinematics → limit_pulses (pulse bounds) → driver.
@@ -32,6 +43,7 @@ import gc
 import logging
 import math
 import os
+import secrets
 import sys
 import threading
 import time
@@ -92,6 +104,24 @@ _FLAG_TABLE: tuple[StateFlags, ...] = tuple(
                | (StateFlags.FEEDBACK_STALE if i & 4 else 0)
                | (StateFlags.CALIBRATED if i & 8 else 0))
     for i in range(16))
+
+
+def new_epoch(previous: int = 0) -> int:
+    """A random device epoch: a u32, never 0 (a command's "unknown") nor ``previous``."""
+    while True:
+        e = secrets.randbits(32)
+        if e and e != previous:
+            return e
+
+
+@dataclass(frozen=True)
+class _Held:
+    """An applied command and its hold: the limited pose, arrival and deadline [s]."""
+
+    cmd: Command
+    t_rx: float
+    pose: kinematics.Pose
+    deadline: float
 
 
 class DeviceProbe(Protocol):
@@ -155,7 +185,16 @@ class DeviceService:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._accept = AcceptState()
+        #: guards the acceptance state; taken before (never inside) the loop's lock
+        self._accept_lock = threading.Lock()
+        #: the device epoch every command must echo (new at start and after an idle spell)
+        self.epoch = new_epoch()
+        self._epochs = 1  #: epochs drawn so far
         self._new_series = 0  #: command series started after the first (restarts, outliers)
+        #: the last command of the series in control with the latest hold (fallback target)
+        self._ctl: _Held | None = None
+        self._cmd_deadline = -math.inf  #: hold of the command in force [s]
+        self.fallbacks = 0  #: times the device went back to the controlling series' command
         self._rejected = [0] * N_REJECT
         self._seq = 0
         self._periods = 0
@@ -211,14 +250,22 @@ class DeviceService:
         self.links.append(link)
 
     def on_message(self, msg: object) -> None:
-        """Called on a link's receive thread: a command is checked, limited and driven to the
-        servos right here, under the loop's lock (no wait for the next period, no extra
-        wake-up of the loop thread). Info requests are answered by the links themselves."""
+        """Called on a link's receive thread: a command is checked (acceptance, under this
+        thimble's own acceptance lock: a rejected frame never waits for, nor holds up, the
+        loop or another thimble of the same service), then limited and driven to the servos
+        right here under the loop's lock (no wait for the next period, no extra wake-up of the
+        loop thread). Info requests are answered by the links themselves."""
         if not isinstance(msg, Command):
             return
         t_rx = self.clock()
-        with self._lock:
-            self._handle_command(msg, t_rx, self.clock())
+        with self._accept_lock:  # one command at a time, accepted and applied in order
+            r = self._accept_command(msg, t_rx)
+            if r is None:
+                return
+            with self._lock:
+                if self.probe is not None:
+                    self.probe.command_locked()
+                self._apply(msg, t_rx, self.clock(), in_control=r.in_control)
 
     def info(self) -> Info:
         """This device's Info (answers InfoRequest; safe to call from any thread)."""
@@ -232,7 +279,7 @@ class DeviceService:
                           force_cap=lim.force_cap_n, pulse_min_us=lim.pulse_min_us,
                           pulse_max_us=lim.pulse_max_us),
             geometry_hash=self.geometry_hash, rate_hz=self.cfg.rates.loop_hz,
-            watchdog_s=self.cfg.safety.watchdog_s,
+            watchdog_s=self.cfg.safety.watchdog_s, epoch=self.epoch,
         )
 
     # ------------------------------------------------------------------ control
@@ -312,6 +359,8 @@ class DeviceService:
 
     def _tick(self, now: float) -> None:
         self._periods += 1
+        self._renew_epoch_if_idle(now)
+        self._fall_back(now)
         self._read_force(now)
         if self.safety.retry_due(now):
             self._retry(now)
@@ -412,13 +461,57 @@ class DeviceService:
 
     # ------------------------------------------------------------------ commands
 
-    def _handle_command(self, cmd: Command, t_rx: float, now: float) -> None:
-        if self.probe is not None:
-            self.probe.command_locked()
+    def _renew_epoch_if_idle(self, now: float) -> None:
+        """After an idle spell (``resync_s`` without an accepted command) every series is
+        forgotten and a new epoch drawn: nothing sent before the spell is accepted after it."""
+        cur = self._accept.current
+        if cur is None or now - cur.t_rx <= self.cfg.safety.resync_s:
+            return
+        # the loop holds the loop's lock here: never wait for the acceptance lock (a command
+        # being handled holds it and waits for the loop's lock); the next period tries again
+        if not self._accept_lock.acquire(blocking=False):
+            return
+        try:
+            cur = self._accept.current
+            if cur is None or now - cur.t_rx <= self.cfg.safety.resync_s:
+                return
+            old, self.epoch = self.epoch, new_epoch(self.epoch)
+            self._epochs += 1
+            self._accept = AcceptState()
+        finally:
+            self._accept_lock.release()
+        self._ctl = None
+        if self._epochs <= 10 or self._epochs % 1000 == 0:
+            log.info("thimble %d: no command accepted for %.2f s: new epoch %#010x (was "
+                     "%#010x; %d so far)", self.device_id, now - cur.t_rx, self.epoch, old,
+                     self._epochs)
+
+    def _fall_back(self, now: float) -> None:
+        """The command in force has outlived its hold while the controlling series' last
+        command still holds: that one is in force again (a short ttl or an outlier expires
+        only itself, never the host's still-valid command)."""
+        ctl = self._ctl
+        if ctl is None or ctl.cmd is self._cmd or now <= self._cmd_deadline:
+            return
+        if now > ctl.deadline:
+            self._ctl = None
+            return
+        self._cmd, self._cmd_rx, self._cmd_deadline = ctl.cmd, ctl.t_rx, ctl.deadline
+        self._target = ctl.pose
+        self.fallbacks += 1
+        self.safety.command(now, ctl.pose, ttl=ctl.cmd.ttl, since=ctl.t_rx)
+
+    def _hold(self, ttl: float) -> float:
+        """How long a command holds after its arrival [s]: min(watchdog, ttl)."""
+        return min(self.cfg.safety.watchdog_s, ttl)
+
+    def _accept_command(self, cmd: Command, t_rx: float) -> Accepted | None:
+        """Acceptance of one received command (the caller holds the acceptance lock): the
+        new acceptance state, or None with the rejection counted."""
         if self.clash is not None:  # duplicate ids: another live thimble has this id
             self._rejected[int(Reject.WRONG_DEVICE)] += 1
-            return
-        r = acceptance.check(cmd, t_rx, self.device_id, self._accept,
+            return None
+        r = acceptance.check(cmd, t_rx, self.device_id, self._accept, epoch=self.epoch,
                              resync_s=self.cfg.safety.resync_s)
         if isinstance(r, Accepted):
             if r.new_series and self._accept.current is not None:
@@ -428,11 +521,11 @@ class DeviceService:
                              "had seq %d, t_host %.3f)", self._new_series, cmd.seq, cmd.t_host,
                              self._accept.current.seq, self._accept.current.t_host)
             self._accept = r.state
-            self._apply(cmd, t_rx, now)
-        else:
-            self._rejected[int(r)] += 1
+            return r
+        self._rejected[int(r)] += 1
+        return None
 
-    def _apply(self, cmd: Command, t_rx: float, now: float) -> None:
+    def _apply(self, cmd: Command, t_rx: float, now: float, in_control: bool = True) -> None:
         if acceptance.expired_at(cmd, t_rx, now):
             self._rejected[int(Reject.EXPIRED)] += 1
             return
@@ -447,9 +540,13 @@ class DeviceService:
             d = min(self.force_loop.d, self.limits.d_max_m)
         pose = kinematics.Pose(a, b, d)
         self._saturated = bool(reasons)
-        self._cmd, self._cmd_rx = cmd, t_rx
+        deadline = t_rx + self._hold(cmd.ttl)
+        self._cmd, self._cmd_rx, self._cmd_deadline = cmd, t_rx, deadline
         self._target = pose
         self._applied_cmds += 1
+        ctl = self._ctl
+        if in_control and (ctl is None or deadline >= ctl.deadline or now > ctl.deadline):
+            self._ctl = _Held(cmd, t_rx, pose, deadline)
         self.safety.command(t_rx, pose, ttl=cmd.ttl)  # the watchdog counts from arrival
         self._update_safety(now)
         if self.on_command_applied is not None:
@@ -487,11 +584,12 @@ class DeviceService:
         if lr.rejected:
             return
         self._target = kinematics.Pose(lr.alpha, lr.beta, lr.d)  # type: ignore[arg-type]
-        self.safety.command(self._cmd_rx, self._target, ttl=cmd.ttl)
+        self.safety.command(now, self._target, ttl=cmd.ttl, since=self._cmd_rx)
 
     # ------------------------------------------------------------------ safety and drive
 
     def _update_safety(self, now: float, publish_change: bool = True) -> None:
+        self._fall_back(now)
         prev = (self._out.mode, self._out.reason)
         self._drive(now)
         if publish_change and (self._out.mode, self._out.reason) != prev:
@@ -580,6 +678,7 @@ class DeviceService:
             flags=self._flags(), force_target=self._force_target(),
             force_max=min(self.force_loop.force_max(self.limits.d_max_m,
                                                     self.limits.force_cap_n), 50.0),
+            epoch=self.epoch,
         )
 
     def _force_target(self) -> float:

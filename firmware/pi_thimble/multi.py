@@ -259,6 +259,9 @@ class MultiService:
                 except (BusError, DriverError) as exc:
                     log.error("thimble %d: could not write the safe pose: %s", s.device_id, exc)
                 s.hw.release()
+                # each thimble's last State shows its release (pulses 0), as a single one's
+                s._pulses = (0.0, 0.0, 0.0)
+                s._publish(self.clock())
         log.info("servos released")
 
 

@@ -1,4 +1,4 @@
-"""The thimble wire protocol, version 1: messages, binary layouts, encode and decode.
+"""The thimble wire protocol, version 2: messages, binary layouts, encode and decode.
 
 This module is the one definition of what travels between a host and a thimble device, on every
 link (Zenoh payloads, serial frames, and — through :mod:`pi_thimble.canmap` — CAN frames).
@@ -7,7 +7,7 @@ The layouts are documented field by field, with golden vectors, in ``docs/protoc
 Every message is a fixed little-endian layout behind a 6-byte header::
 
     offset 0  magic     2 bytes  b"PT" (0x50 0x54)
-    offset 2  version   u8       PROTOCOL_VERSION (1)
+    offset 2  version   u8       PROTOCOL_VERSION (2)
     offset 3  type      u8       MsgType
     offset 4  length    u16      payload length in bytes (fixed per type)
     offset 6  payload
@@ -23,6 +23,13 @@ re-encodes to the same bytes.
 Floats other than timestamps travel as IEEE-754 binary32, so a decoded value is the
 binary32 rounding of what was sent; range limits are compared after the same rounding.
 Timestamps are binary64 seconds of the sender's monotonic clock.
+
+Version 2 added the device *epoch* (a random u32 the device draws at every start and after
+every idle spell; in every State and Info, echoed by every Command, so that a frame recorded in
+another session of the device is refused, ``WRONG_EPOCH``) and that reject reason. The header
+and the start of every payload keep their place in every version (magic, version, type,
+length; ``device_id`` at offset 6; Info's ``protocol_version`` at offset 8), so a receiver
+names a peer of another version (``BAD_VERSION``, :func:`frame_version`) whatever its layout.
 """
 
 from __future__ import annotations
@@ -36,7 +43,7 @@ from typing import Any, Final, TypeVar
 
 from pi_thimble.errors import ThimbleError
 
-PROTOCOL_VERSION: Final[int] = 1
+PROTOCOL_VERSION: Final[int] = 2
 MAGIC: Final[bytes] = b"PT"
 
 
@@ -76,8 +83,8 @@ class ModeReason(IntEnum):
 class Reject(IntEnum):
     """Why a message was rejected; indexes the State's ``rejected`` counters.
 
-    BAD_MAGIC … OUT_OF_RANGE are found by decoders (and framers); WRONG_DEVICE … EXPIRED by
-    links and by the device's command acceptance.
+    BAD_MAGIC … OUT_OF_RANGE are found by decoders (and framers); WRONG_DEVICE … WRONG_EPOCH
+    by links and by the device's command acceptance.
     """
 
     BAD_MAGIC = 0
@@ -91,6 +98,7 @@ class Reject(IntEnum):
     STALE = 8
     DUPLICATE = 9
     EXPIRED = 10
+    WRONG_EPOCH = 11
 
 
 N_REJECT: Final[int] = len(Reject)
@@ -134,7 +142,8 @@ class Command:
     device_id: u16; seq: u32 per-sender sequence; t_host [s] host monotonic time at send;
     alpha, beta [rad] platform roll and pitch; d [m] platform displacement towards the pad;
     ttl [s] how long after arrival the command may be applied; mode: POSE or FORCE;
-    force_target [N] finger force set point (FORCE mode only).
+    force_target [N] finger force set point (FORCE mode only); epoch: the device epoch the
+    sender read from the device's latest State (or Info), u32.
     """
 
     device_id: int
@@ -146,6 +155,7 @@ class Command:
     ttl: float
     mode: CommandMode = CommandMode.POSE
     force_target: float = 0.0
+    epoch: int = 0
 
 
 @dataclass(frozen=True)
@@ -157,7 +167,8 @@ class State:
     :class:`Reject` (length N_REJECT); watchdog_trips, overruns: counters since start;
     force_target [N] the force set point the device regulates now (FORCE mode; 0 in POSE mode
     and while not ACTIVE); force_max [N] the largest force it can render now (its renderable
-    range is [calibration.break_force, force_max]; 0 while it senses no finger).
+    range is [calibration.break_force, force_max]; 0 while it senses no finger); epoch: the
+    device's current epoch (u32, never 0 from a device), which commands must echo.
     """
 
     device_id: int
@@ -177,6 +188,7 @@ class State:
     flags: StateFlags = StateFlags(0)
     force_target: float = 0.0
     force_max: float = 0.0
+    epoch: int = 0
 
 
 @dataclass(frozen=True)
@@ -219,7 +231,8 @@ class Info:
     """Device → host, on request: identity, versions, calibration, limits, geometry hash.
 
     name, firmware_version: at most 16 bytes of UTF-8 each, no NUL; geometry_hash: u32 of the
-    platform geometry; rate_hz [Hz] device loop rate; watchdog_s [s] command watchdog time.
+    platform geometry; rate_hz [Hz] device loop rate; watchdog_s [s] command watchdog time;
+    epoch: the device's epoch when it answered (u32; the States carry the current one).
     """
 
     device_id: int
@@ -231,6 +244,7 @@ class Info:
     geometry_hash: int
     rate_hz: float
     watchdog_s: float
+    epoch: int = 0
 
 
 Message = Command | State | InfoRequest | Info
@@ -238,16 +252,17 @@ Message = Command | State | InfoRequest | Info
 # ----------------------------------------------------------------------------- layouts
 
 HEADER: Final = struct.Struct("<2sBBH")
-# device_id, mode, reserved(0), seq, t_host, alpha, beta, d, ttl, force_target
-COMMAND_LAYOUT: Final = struct.Struct("<HBBIdfffff")
+# device_id, mode, reserved(0), seq, t_host, alpha, beta, d, ttl, force_target, epoch
+COMMAND_LAYOUT: Final = struct.Struct("<HBBIdfffffI")
 # device_id, mode, reason, seq, t_device, force, adc_raw, alpha, beta, d, p0, p1, p2,
-# flags, reserved(0), rejected[11], watchdog_trips, overruns, force_target, force_max
-STATE_LAYOUT: Final = struct.Struct(f"<HBBIdfifff3fHH{N_REJECT}IIIff")
+# flags, reserved(0), rejected[12], watchdog_trips, overruns, force_target, force_max, epoch
+STATE_LAYOUT: Final = struct.Struct(f"<HBBIdfifff3fHH{N_REJECT}IIIffI")
 # device_id, reserved(0), seq
 INFO_REQUEST_LAYOUT: Final = struct.Struct("<HHI")
 # device_id, protocol_version, reserved(0), name, firmware_version, geometry_hash, rate_hz,
-# watchdog_s, a, n, break_force, r_m, v_supply, tilt_max, d_max, force_cap, pulse_min, pulse_max
-INFO_LAYOUT: Final = struct.Struct("<HBB16s16sIff5f5f")
+# watchdog_s, a, n, break_force, r_m, v_supply, tilt_max, d_max, force_cap, pulse_min, pulse_max,
+# epoch
+INFO_LAYOUT: Final = struct.Struct("<HBB16s16sIff5f5fI")
 
 LAYOUTS: Final[dict[MsgType, struct.Struct]] = {
     MsgType.COMMAND: COMMAND_LAYOUT,
@@ -404,6 +419,7 @@ def _validate_command(m: Command) -> tuple:
         _in32("d", m.d, 0.0, D_MAX),
         _in32("ttl", m.ttl, 0.0, TTL_MAX, lo_open=True),
         _in32("force_target", m.force_target, 0.0, FORCE_TARGET_MAX),
+        _int("epoch", m.epoch, 0, U32_MAX),
     )
 
 
@@ -440,6 +456,7 @@ def _validate_state(m: State) -> tuple:
         _int("overruns", m.overruns, 0, U32_MAX),
         _in32("force_target", m.force_target, 0.0, FORCE_TARGET_MAX),
         _in32("force_max", m.force_max, 0.0, FORCE_TARGET_MAX),
+        _int("epoch", m.epoch, 0, U32_MAX),
     )
 
 
@@ -476,6 +493,7 @@ def _validate_info(m: Info) -> tuple:
         _in32("limits.force_cap", lim.force_cap, 0.0, FORCE_MAX, lo_open=True),
         _in32("limits.pulse_min_us", lim.pulse_min_us, 0.0, PULSE_MAX_US),
         _in32("limits.pulse_max_us", lim.pulse_max_us, 0.0, PULSE_MAX_US),
+        _int("epoch", m.epoch, 0, U32_MAX),
     )
     if f32(lim.pulse_min_us) >= f32(lim.pulse_max_us):
         raise ProtocolError(
@@ -551,6 +569,7 @@ def _encode_state_fast(m: State) -> bytes | None:
         and type(p2) is f and 0.0 <= p2 <= PULSE_MAX_US
         and type(m.force_target) is f and 0.0 <= m.force_target <= FORCE_TARGET_MAX
         and type(m.force_max) is f and 0.0 <= m.force_max <= FORCE_TARGET_MAX
+        and type(m.epoch) is i and 0 <= m.epoch <= U32_MAX
     ):
         return None
     for c in rej:
@@ -559,7 +578,7 @@ def _encode_state_fast(m: State) -> bytes | None:
     return _STATE_WIRE.pack(
         *_STATE_HEAD, m.device_id, int(m.mode), int(m.reason), m.seq, m.t_device, m.force,
         m.adc_raw, m.alpha, m.beta, m.d, p0, p1, p2, int(m.flags), 0, *rej, m.watchdog_trips,
-        m.overruns, m.force_target, m.force_max)
+        m.overruns, m.force_target, m.force_max, m.epoch)
 
 
 _COMMAND_WIRE: Final = struct.Struct(HEADER.format + COMMAND_LAYOUT.format[1:])
@@ -579,7 +598,7 @@ def _encode_command_fast(m: Command) -> bytes | None:
         return None
     return _COMMAND_WIRE.pack(
         *_COMMAND_HEAD, m.device_id, int(m.mode), 0, m.seq, m.t_host, m.alpha, m.beta, m.d,
-        m.ttl, m.force_target)
+        m.ttl, m.force_target, m.epoch)
 
 
 def _command_plainly_valid(m: Command) -> bool:
@@ -595,6 +614,7 @@ def _command_plainly_valid(m: Command) -> bool:
         and type(m.d) is f and 0.0 <= m.d <= D_MAX
         and type(m.ttl) is f and _TTL_FAST_MIN < m.ttl <= TTL_MAX
         and type(m.force_target) is f and 0.0 <= m.force_target <= FORCE_TARGET_MAX
+        and type(m.epoch) is int and 0 <= m.epoch <= U32_MAX
     )
 
 
@@ -675,7 +695,7 @@ _new = object.__new__
 
 def _decode_command_fast(b: bytes) -> Command | None:
     """A Command whose header and size are exact; None if any check fails."""
-    dev, mode, res, seq, t_host, alpha, beta, d, ttl, ft = COMMAND_LAYOUT.unpack_from(b, 6)
+    dev, mode, res, seq, t_host, alpha, beta, d, ttl, ft, ep = COMMAND_LAYOUT.unpack_from(b, 6)
     cmode = _COMMAND_MODES.get(mode)
     if not (
         res == 0 and cmode is not None and -math.inf < t_host < math.inf
@@ -687,7 +707,7 @@ def _decode_command_fast(b: bytes) -> Command | None:
     # instance dict at once gives the same object (fields, eq, hash, repr, pickle) for less.
     msg = _new(Command)
     msg.__dict__.update(device_id=dev, seq=seq, t_host=t_host, alpha=alpha, beta=beta, d=d,
-                        ttl=ttl, mode=cmode, force_target=ft)
+                        ttl=ttl, mode=cmode, force_target=ft, epoch=ep)
     return msg
 
 
@@ -711,7 +731,8 @@ def _decode_state_fast(b: bytes) -> State | None:
         device_id=dev, seq=seq, t_device=t_dev, force=force, adc_raw=adc, alpha=alpha,
         beta=beta, d=d, pulses_us=(p0, p1, p2), mode=smode, reason=sreason,
         rejected=v[15 : 15 + N_REJECT], watchdog_trips=v[15 + N_REJECT],
-        overruns=v[16 + N_REJECT], flags=sflags, force_target=ft, force_max=fmax)
+        overruns=v[16 + N_REJECT], flags=sflags, force_target=ft, force_max=fmax,
+        epoch=v[19 + N_REJECT])
     return msg
 
 
@@ -734,11 +755,11 @@ def decode(buf: bytes | bytearray | memoryview) -> Message:
     t = peek_type(b)
     v = LAYOUTS[t].unpack_from(b, HEADER.size)
     if t is MsgType.COMMAND:
-        dev, mode, res, seq, t_host, alpha, beta, d, ttl, force_target = v
+        dev, mode, res, seq, t_host, alpha, beta, d, ttl, force_target, epoch = v
         _zero("reserved", res)
         msg: Message = Command(
             device_id=dev, seq=seq, t_host=t_host, alpha=alpha, beta=beta, d=d, ttl=ttl,
-            mode=_enum("mode", CommandMode, mode), force_target=force_target,
+            mode=_enum("mode", CommandMode, mode), force_target=force_target, epoch=epoch,
         )
     elif t is MsgType.STATE:
         dev, mode, reason, seq, t_dev, force, adc, alpha, beta, d, p0, p1, p2, flags, res = v[:15]
@@ -749,6 +770,7 @@ def decode(buf: bytes | bytearray | memoryview) -> Message:
             reason=_enum("reason", ModeReason, reason), rejected=tuple(v[15 : 15 + N_REJECT]),
             watchdog_trips=v[15 + N_REJECT], overruns=v[16 + N_REJECT], flags=_flags(flags),
             force_target=v[17 + N_REJECT], force_max=v[18 + N_REJECT],
+            epoch=v[19 + N_REJECT],
         )
     elif t is MsgType.INFO_REQUEST:
         dev, res, seq = v
@@ -761,10 +783,36 @@ def decode(buf: bytes | bytearray | memoryview) -> Message:
             device_id=dev, name=_untext("name", name), firmware_version=_untext(
                 "firmware_version", fw), protocol_version=pver,
             calibration=Calibration(*v[8:13]), limits=Limits(*v[13:18]),
-            geometry_hash=ghash, rate_hz=rate, watchdog_s=wd,
+            geometry_hash=ghash, rate_hz=rate, watchdog_s=wd, epoch=v[18],
         )
     _fields(msg)  # finiteness and ranges, same rules as encode
     return msg
+
+
+def frame_version(buf: bytes | bytearray | memoryview) -> int | None:
+    """The protocol version a frame says it speaks (its header's byte 2), when its magic is
+    this protocol's and that version is not this side's; None otherwise. The header keeps its
+    place in every version, so a receiver can name a peer of another version
+    (``BAD_VERSION``) without knowing its layouts."""
+    try:
+        b = bytes(buf[:3])
+    except (TypeError, ValueError):
+        return None
+    if len(b) < 3 or b[:2] != MAGIC or b[2] == PROTOCOL_VERSION:
+        return None
+    return b[2]
+
+
+def version_mismatch_text(what: str, theirs: int) -> str:
+    """One line naming both versions and the fix: ``what`` speaks ``theirs``, this side
+    :data:`PROTOCOL_VERSION`."""
+    if theirs < PROTOCOL_VERSION:
+        fix = ("update the thimble: thimble-host deploy <user>@<pi> --config <its config> "
+               "(installs this checkout's pi-thimble)")
+    else:
+        fix = "update this host (git pull, make env) to a release that speaks it"
+    return (f"{what} speaks protocol version {theirs}, this host speaks {PROTOCOL_VERSION}: "
+            f"{fix}")
 
 
 def message_seq(msg: Message) -> int | None:
@@ -777,6 +825,6 @@ __all__ = [
     "FORCE_MAX", "FORCE_TARGET_MAX", "HEADER", "Info", "InfoRequest", "LAYOUTS", "Limits",
     "MAGIC", "MAX_SIZE", "Message", "Mode", "ModeReason", "MsgType", "N_REJECT",
     "PROTOCOL_VERSION", "PULSE_MAX_US", "ProtocolError", "Reject", "SIZE", "State",
-    "StateFlags", "TTL_MAX", "TYPE_OF", "decode", "encode", "f32", "message_seq", "peek_type",
-    "validate",
+    "StateFlags", "TTL_MAX", "TYPE_OF", "decode", "encode", "f32", "frame_version",
+    "message_seq", "peek_type", "validate", "version_mismatch_text",
 ]

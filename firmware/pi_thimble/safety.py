@@ -95,11 +95,13 @@ class SafetyMachine:
 
     # -- events ----------------------------------------------------------------------------
 
-    def command(self, now: float, pose: Pose, ttl: float | None = None) -> None:
-        """A valid (accepted and limited) command arrived: its pose becomes the target."""
+    def command(self, now: float, pose: Pose, ttl: float | None = None, *,
+                since: float | None = None) -> None:
+        """A valid (accepted and limited) command is in force: its pose becomes the target,
+        held for min(watchdog_s, ttl) from ``since`` (its arrival; default ``now``)."""
         self._cmd_pose = pose
         hold = self.p.watchdog_s if ttl is None else min(self.p.watchdog_s, ttl)
-        self._cmd_deadline = now + hold
+        self._cmd_deadline = (now if since is None else since) + hold
         self._evaluate(now)
 
     def force(self, now: float, force_n: float) -> None:

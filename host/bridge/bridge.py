@@ -22,7 +22,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import zenoh
@@ -107,6 +107,7 @@ class Bridge:
         self._info_event = threading.Event()
         self._info_seq = 0
         self._t_heard: float | None = None
+        self._epoch = 0  #: the device epoch of its newest State
         self._t_first_heard: float | None = None
         self._n_states = self._n_cmds = self._ups = self._downs = self._reopens = 0
         self._stop = threading.Event()
@@ -159,6 +160,7 @@ class Bridge:
     def _from_device(self, msg: object) -> None:
         if isinstance(msg, State):
             with self._lock:
+                self._epoch = msg.epoch
                 self._t_heard = time.monotonic()
                 if self._t_first_heard is None:
                     self._t_first_heard = self._t_heard
@@ -189,7 +191,11 @@ class Bridge:
         if self._info is None:  # not answered yet: ask, briefly
             self._request_info()
             self._info_event.wait(0.3)
-        return self._info
+        info = self._info
+        if info is not None and self._epoch and info.epoch != self._epoch:
+            # the device drew a new epoch since its Info: answer with the current one
+            info = replace(info, epoch=self._epoch)
+        return info
 
     # -- bringing the Zenoh side up and down -----------------------------------------------
     def _supervise(self) -> None:

@@ -11,6 +11,13 @@ grows by ``Δcount`` while the device's sequence number grows by ``Δseq``; the 
 ``Δseq − Δcount`` is the number of states lost in between. That needs no callback on the
 receive thread and is exact as long as states are not reordered (Zenoh, serial and CAN keep
 the order of one sender).
+
+Freshness and versions (docs/protocol.md): every command echoes the device epoch of the newest
+State received (or of the last Info), so a device that restarted or drew a new epoch after an
+idle spell is followed with no step of the operator's; a thimble whose frames speak another
+protocol version (counted BAD_VERSION by the link) is never commanded: :meth:`command` and
+:meth:`check_version` raise :class:`VersionMismatch` with one line naming both versions and
+the fix.
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from pi_thimble.defaults import COMMAND_TTL_S
-from pi_thimble.errors import ConfigError, LinkError
+from pi_thimble.errors import ConfigError, LinkError, RunError
 from pi_thimble.links.base import Link
 from pi_thimble.protocol import Command, CommandMode, Info, State, validate
 
@@ -32,6 +39,11 @@ log = logging.getLogger(__name__)
 SEQ_MOD = 1 << 32  #: sequence numbers are u32 and wrap
 #: a backwards jump larger than this is taken as a restart of the sender, not a late message
 RESTART_JUMP = 1 << 16
+
+
+class VersionMismatch(RunError):
+    """The thimble speaks another protocol version: it is not commanded (exit 1). The
+    message names both versions and the fix."""
 
 
 def seq_delta(new: int, old: int) -> int:
@@ -169,6 +181,7 @@ class ThimbleClient:
         self._latest: State | None = None
         self._t_rx: float | None = None
         self._feedback_lost = True
+        self._info_epoch = 0  #: the epoch of the last Info (before any State arrives)
         self._closed = False
 
     @classmethod
@@ -261,14 +274,35 @@ class ThimbleClient:
         """Send a force-target command: tilt ``alpha``, ``beta`` [rad], finger force [N]."""
         return self._send(CommandMode.FORCE, alpha, beta, 0.0, force, ttl)
 
+    @property
+    def epoch(self) -> int:
+        """The device epoch commands echo: the newest State's (else the last Info's; 0 while
+        neither arrived, which the device refuses as WRONG_EPOCH)."""
+        return self.link.epoch or self._info_epoch
+
+    def version_problem(self) -> str | None:
+        """One line naming the thimble's protocol version, this host's and the fix, when the
+        link has received frames of another version; None otherwise."""
+        return self.link.version_text() if self.link.peer_version is not None else None
+
+    def check_version(self, timeout: float = 1.0) -> Info | None:
+        """Ask the thimble's Info and compare its protocol version with this host's: the
+        Info (None: no answer within ``timeout`` [s]); :class:`VersionMismatch` for a thimble
+        of another version."""
+        return self.info(timeout)
+
     def _send(self, mode: CommandMode, alpha: float, beta: float, d: float, force: float,
               ttl: float | None) -> Command:
         if self._closed:
             raise LinkError(f"thimble client {self.device_id}: command on a closed client")
+        problem = self.version_problem()
+        if problem is not None:
+            raise VersionMismatch(problem)
         cmd = Command(
             device_id=self.device_id, seq=self._next_seq(), t_host=self._clock(),
             alpha=float(alpha), beta=float(beta), d=float(d),
             ttl=self.ttl if ttl is None else float(ttl), mode=mode, force_target=float(force),
+            epoch=self.epoch,
         )
         validate(cmd)  # ProtocolError (NOT_FINITE, OUT_OF_RANGE) to the caller, not the link
         self.link.send(cmd)
@@ -279,9 +313,22 @@ class ThimbleClient:
         """Ask the thimble for its :class:`Info`; None if no answer within ``timeout`` [s].
 
         Zenoh links ask the device's info queryable; serial and CAN links send an
-        ``InfoRequest`` that the device answers with an ``Info`` message.
+        ``InfoRequest`` that the device answers with an ``Info`` message. A thimble of another
+        protocol version (its reply, or any frame it sent, speaks that version; an Info of this
+        version with another ``protocol_version``) raises :class:`VersionMismatch`.
         """
-        return self.link.request_info(timeout)
+        from pi_thimble.protocol import PROTOCOL_VERSION, version_mismatch_text
+
+        info = self.link.request_info(timeout)
+        problem = self.version_problem()
+        if problem is not None:
+            raise VersionMismatch(problem)
+        if info is not None:
+            if int(info.protocol_version) != PROTOCOL_VERSION:
+                raise VersionMismatch(version_mismatch_text(f"thimble {self.device_id}",
+                                                            int(info.protocol_version)))
+            self._info_epoch = int(info.epoch)
+        return info
 
     # -- lifetime ----------------------------------------------------------------------------
     def close(self) -> None:

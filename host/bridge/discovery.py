@@ -27,7 +27,18 @@ from typing import Any
 
 import zenoh
 from pi_thimble.links.zenoh_link import thimble_key as _link_key
-from pi_thimble.protocol import Info, InfoRequest, ProtocolError, State, decode, encode
+from pi_thimble.protocol import (
+    PROTOCOL_VERSION,
+    Info,
+    InfoRequest,
+    ProtocolError,
+    Reject,
+    State,
+    decode,
+    encode,
+    frame_version,
+    version_mismatch_text,
+)
 
 from host.bridge.client import SequenceTracker
 
@@ -77,6 +88,27 @@ class ThimbleEntry:
     #: Zenoh session ids of the services that declare this id (``alive/by/<zid>`` tokens,
     #: pi_thimble.rig_guard); more than one is a clash of duplicate ids
     owners: tuple[str, ...] = ()
+    #: the protocol version of its frames when it is not this host's (None: the same)
+    foreign_version: int | None = None
+
+    @property
+    def protocol_version(self) -> int | None:
+        """The thimble's protocol version: from its Info, else from its frames of another
+        version; None while neither is known."""
+        if self.foreign_version is not None:
+            return self.foreign_version
+        return None if self.info is None else int(self.info.protocol_version)
+
+    @property
+    def version_mismatch(self) -> bool:
+        """It speaks another protocol version than this host (it is not commanded)."""
+        v = self.protocol_version
+        return v is not None and v != PROTOCOL_VERSION
+
+    def version_text(self) -> str:
+        """One line naming both versions and the fix (for a mismatch)."""
+        who = f"thimble {self.device_id}" + (f" ({self.name})" if self.name else "")
+        return version_mismatch_text(who, self.protocol_version or 0)
 
     @property
     def clash(self) -> bool:
@@ -108,7 +140,8 @@ class ThimbleEntry:
             "bridged": self.bridged,
             "name": None if i is None else i.name,
             "firmware_version": None if i is None else i.firmware_version,
-            "protocol_version": None if i is None else int(i.protocol_version),
+            "protocol_version": self.protocol_version,
+            "protocol_mismatch": self.version_mismatch,
             "mode": None if s is None else s.mode.name,
             "reason": None if s is None else s.reason.name,
             "force_n": None if s is None else s.force,
@@ -138,6 +171,7 @@ class _Record:
     info_next_try: float = 0.0
     info_tries: int = 0
     owners: set[str] = field(default_factory=set)  #: live ``alive/by/<zid>`` tokens
+    foreign_version: int | None = None  #: version of its frames when not this host's
 
 
 class ThimbleDirectory:
@@ -232,15 +266,23 @@ class ThimbleDirectory:
             return
         device_id = parsed[0]
         t_rx = self._clock()
+        raw = sample.payload.to_bytes()
+        foreign: int | None = None
         try:
-            msg = decode(sample.payload.to_bytes())
+            msg = decode(raw)
         except ProtocolError as exc:
             msg, why = None, f"{exc.reason.name}: {exc.detail}"
+            if exc.reason is Reject.BAD_VERSION:
+                foreign = frame_version(raw)
         else:
             why = "" if isinstance(msg, State) and msg.device_id == device_id else (
                 f"{type(msg).__name__} for device {getattr(msg, 'device_id', '?')}")
         with self._cv:
             rec = self._record(device_id)
+            if foreign is not None:
+                rec.foreign_version = foreign
+            elif not why:
+                rec.foreign_version = None
             if why:
                 rec.bad_frames += 1
                 log.debug("thimble %d: bad state sample (%s)", device_id, why)
@@ -288,10 +330,16 @@ class ThimbleDirectory:
             for reply in replies:
                 if reply.ok is None:
                     continue
+                raw = reply.ok.payload.to_bytes()
                 try:
-                    msg = decode(reply.ok.payload.to_bytes())
+                    msg = decode(raw)
                 except ProtocolError as exc:
                     log.debug("thimble %d: bad info reply (%s)", device_id, exc.reason.name)
+                    v = frame_version(raw) if exc.reason is Reject.BAD_VERSION else None
+                    if v is not None:
+                        with self._cv:
+                            self._record(device_id).foreign_version = v
+                            self._cv.notify_all()
                     continue
                 if isinstance(msg, Info) and msg.device_id == device_id:
                     return msg
@@ -313,7 +361,7 @@ class ThimbleDirectory:
             state=rec.state, age=None if rec.t_state is None else now - rec.t_state,
             received=t.received, lost=t.lost, loss_rate=t.loss_rate, bad_frames=rec.bad_frames,
             first_seen=rec.first_seen, appearances=rec.appearances,
-            owners=tuple(sorted(rec.owners)),
+            owners=tuple(sorted(rec.owners)), foreign_version=rec.foreign_version,
         )
 
     def entries(self) -> list[ThimbleEntry]:

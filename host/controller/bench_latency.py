@@ -234,7 +234,8 @@ def _send_loop(hs: _HostSide, seconds: float, rate_hz: float, k0: int, seq0: int
             time.sleep(t_next - now)
         a, b, d = command_pose(k)
         t = clock()
-        link.send(Command(device_id=dev, seq=seq, t_host=t, alpha=a, beta=b, d=d, ttl=0.2))
+        link.send(Command(device_id=dev, seq=seq, t_host=t, alpha=a, beta=b, d=d, ttl=0.2,
+                          epoch=link.epoch))
         t_ret = clock()
         if record:
             cmd_seq.append(seq)

@@ -69,16 +69,25 @@ def open_clients(session: Any, specs: list[ThimbleSpec], prefix: str = "pt",
     """One ThimbleClient per spec over a shared Zenoh session; waits for every first state."""
     from pi_thimble.links.zenoh_link import ZenohLink
 
-    from host.bridge.client import ThimbleClient
+    from host.bridge.client import ThimbleClient, VersionMismatch
 
     clients: dict[str, Any] = {}
     try:
         for s in specs:
             link = ZenohLink(session, prefix, "host", s.device_id)
             clients[s.name] = ThimbleClient(link, stale_after=stale_after, owns_link=True)
-        if not wait_for(lambda: all(c.state() is not None for c in clients.values()), timeout):
+        def ready() -> bool:
+            for c in clients.values():  # a thimble of another protocol version: refused
+                problem = c.version_problem()
+                if problem is not None:
+                    raise VersionMismatch(problem)
+            return all(c.state() is not None for c in clients.values())
+
+        if not wait_for(ready, timeout):
             missing = [n for n, c in clients.items() if c.state() is None]
             raise RuntimeError(f"no state from thimble(s) {missing} within {timeout:g} s")
+        for c in clients.values():  # the version from each thimble's Info
+            c.check_version(1.0)
     except BaseException:
         for c in clients.values():
             c.close()

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from pi_thimble.errors import RunError
 
 from host.bridge.operators.base import FeedbackSink
 from host.controller.session_state import (
@@ -41,6 +42,8 @@ class ThimbleTick(SessionState):
         for name, client in self._thimble_items:
             try:
                 info = client.info(0.5)
+            except RunError:  # a thimble of another protocol version: never commanded
+                raise
             except Exception as exc:  # noqa: BLE001 - a missing answer is not fatal
                 log.warning("thimble %s: no Info (%s): default limits", name, exc)
                 info = None

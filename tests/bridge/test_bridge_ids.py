@@ -58,7 +58,8 @@ def test_bridge_refuses_commands_while_its_id_clashes(null_modem, fake_thimble, 
                 n0 = len(dev.commands)
                 for seq in range(20):
                     host.send(Command(device_id=26, seq=seq + 1, t_host=time.monotonic(),
-                                      alpha=0.0, beta=0.0, d=0.001, ttl=1.0))
+                                      alpha=0.0, beta=0.0, d=0.001, ttl=1.0,
+                                      epoch=host.epoch))
                     time.sleep(0.01)
                 time.sleep(0.3)
                 assert len(dev.commands) == n0  # none forwarded

@@ -50,7 +50,7 @@ def run_force(cfg: config.Config, set_point, duration_s: float, *,
             if send is None or send(t):
                 dev.on_message(Command(device_id=cfg.device.id, seq=seq, t_host=t, alpha=0.0,
                                        beta=0.0, d=0.0, ttl=0.1, mode=CommandMode.FORCE,
-                                       force_target=float(set_point(t))))
+                                       force_target=float(set_point(t)), epoch=dev.epoch))
             dev._tick(t)
             st = dev.state(t)
             tr.t.append(t)

@@ -28,14 +28,14 @@ from pi_thimble.protocol import (
 )
 
 CMD = Command(device_id=9, seq=100, t_host=12.25, alpha=0.3, beta=-0.2, d=0.003, ttl=0.1,
-              mode=CommandMode.FORCE, force_target=2.5)
+              mode=CommandMode.FORCE, force_target=2.5, epoch=0xA5A5F00D)
 ST = State(device_id=9, seq=26, t_device=3.5, force=1.75, adc_raw=-1234, alpha=0.1, beta=0.2,
            d=0.002, pulses_us=(1500.0, 1400.5, 1600.25), mode=Mode.ACTIVE,
            reason=ModeReason.NONE, rejected=tuple(range(10, 10 + N_REJECT)),
            watchdog_trips=77, overruns=88, flags=StateFlags.CALIBRATED, force_target=1.875,
-           force_max=2.25)
-INFO = Info(9, "thumb", "1.2.3", 1, Calibration(3.0, 1.1, 0.2, 1e4, 3.3),
-            Limits(0.5, 0.004, 8.0, 1000.0, 2000.0), 0xCAFEF00D, 100.0, 0.05)
+           force_max=2.25, epoch=0xA5A5F00D)
+INFO = Info(9, "thumb", "1.2.3", 2, Calibration(3.0, 1.1, 0.2, 1e4, 3.3),
+            Limits(0.5, 0.004, 8.0, 1000.0, 2000.0), 0xCAFEF00D, 100.0, 0.05, 0xA5A5F00D)
 
 
 def feed_all(r: CanReassembler, frames) -> list:
@@ -49,14 +49,14 @@ def reason(fn) -> Reject:
 
 
 def test_group_sizes_and_frames():
-    sizes = {Command: 3, InfoRequest: 1, State: 6, Info: 12}
+    sizes = {Command: 4, InfoRequest: 1, State: 6, Info: 13}
     for msg in (CMD, InfoRequest(9, 1), ST, INFO):
         frames = to_frames(msg)
         assert len(frames) == sizes[type(msg)] == canmap.GROUP_FRAMES[canmap.KIND_OF[type(msg)]]
         for i, f in enumerate(frames):
             assert len(f.data) == 8 and 0 <= f.arbitration_id < 1 << 29
             cid = parse_id(f.arbitration_id)
-            assert (cid.version, cid.index, cid.device_id) == (1, i, 9)
+            assert (cid.version, cid.index, cid.device_id) == (2, i, 9)
 
 
 def test_commands_win_arbitration_over_states():
@@ -97,7 +97,7 @@ def test_angle_at_bound_stays_inside():
     assert abs(got.alpha) <= ANGLE_MAX and abs(got.beta) <= ANGLE_MAX and got.d <= 0.05 + 1e-9
 
 
-def test_state_counters_fill_in_over_13_states():
+def test_state_counters_fill_in_over_14_states():
     r = CanReassembler()
     got = None
     for k in range(canmap.N_COUNTERS):
@@ -153,9 +153,9 @@ def test_seq_must_match_tag():
     forged = [canmap.CanFrame(make_id(cid.kind, cid.tag ^ 1, i, 9), f.data)
               for i, f in enumerate(fr)]
     r = CanReassembler()
-    r.feed(*forged[0])
-    r.feed(*forged[1])
-    assert reason(lambda: r.feed(*forged[2])) is Reject.BAD_CRC
+    for f in forged[:-1]:
+        r.feed(*f)
+    assert reason(lambda: r.feed(*forged[-1])) is Reject.BAD_CRC
 
 
 def test_interleaved_devices_both_decode():
@@ -174,8 +174,9 @@ def test_frame_level_rejections():
     assert reason(lambda: r.feed(f.arbitration_id, f.data, is_extended_id=False)) is \
         Reject.BAD_TYPE
     assert reason(lambda: r.feed(f.arbitration_id, f.data[:7])) is Reject.BAD_LENGTH
-    bad_version = (f.arbitration_id & ~(0x7 << 26)) | (2 << 26)
-    assert reason(lambda: r.feed(bad_version, f.data)) is Reject.BAD_VERSION
+    for v in (1, 3):  # the previous version (and a later one): named, never read
+        bad_version = (f.arbitration_id & ~(0x7 << 26)) | (v << 26)
+        assert reason(lambda b=bad_version: r.feed(b, f.data)) is Reject.BAD_VERSION
     assert reason(lambda: r.feed(make_id(CanKind.COMMAND, 0, 5, 9), bytes(8))) is \
         Reject.BAD_LENGTH  # index beyond the group
     assert reason(lambda: r.feed(f.arbitration_id, f.data[:4] + b"\x01\0\0\0")) is \
@@ -190,12 +191,14 @@ def test_out_of_range_values_in_frames():
     data2[0:2] = (32000).to_bytes(2, "little", signed=True)  # 3.2 rad > pi
     r.feed(*fr[0])
     r.feed(*fr[1])
-    assert reason(lambda: r.feed(fr[2].arbitration_id, bytes(data2))) is Reject.OUT_OF_RANGE
+    r.feed(fr[2].arbitration_id, bytes(data2))
+    assert reason(lambda: r.feed(*fr[3])) is Reject.OUT_OF_RANGE
     nan = bytearray(fr[1].data)
     nan[:] = bytes.fromhex("000000000000f87f")
     r.feed(*fr[0])
     r.feed(fr[1].arbitration_id, bytes(nan))
-    assert reason(lambda: r.feed(*fr[2])) is Reject.NOT_FINITE
+    r.feed(*fr[2])
+    assert reason(lambda: r.feed(*fr[3])) is Reject.NOT_FINITE
 
 
 def test_info_for_another_device_is_wrong_device():
@@ -221,3 +224,19 @@ def test_device_filter_matches_own_frames_only():
         assert f.arbitration_id & flt["can_mask"] == flt["can_id"] & flt["can_mask"]
     other = to_frames(replace(ST, device_id=10))[0]
     assert other.arbitration_id & flt["can_mask"] != flt["can_id"] & flt["can_mask"]
+    # a frame of this device in another protocol version passes (then BAD_VERSION, named)
+    v1 = (to_frames(CMD)[0].arbitration_id & ~(0x7 << 26)) | (1 << 26)
+    assert v1 & flt["can_mask"] == flt["can_id"] & flt["can_mask"]
+
+
+def test_epoch_travels_in_command_and_state_groups():
+    r = CanReassembler()
+    cmd = feed_all(r, to_frames(CMD))[-1]
+    st = feed_all(r, to_frames(ST))[-1]
+    assert cmd.epoch == st.epoch == 0xA5A5F00D
+    fr = to_frames(CMD)
+    assert fr[3].data == (0xA5A5F00D).to_bytes(4, "little") + bytes(4)
+    bad = fr[3].data[:4] + b"\x01\0\0\0"  # the reserved half of frame 3
+    for f in fr[:3]:
+        r.feed(*f)
+    assert reason(lambda: r.feed(fr[3].arbitration_id, bad)) is Reject.OUT_OF_RANGE

@@ -38,24 +38,28 @@ PREFIX = "paths"
 
 # ---- the wire format, from docs/protocol.md alone -------------------------------------------
 HDR = struct.Struct("<2sBBH")
-CMD = struct.Struct("<HBBIdfffff")  # device_id, mode, reserved, seq, t_host, α, β, d, ttl, F
-STATE = struct.Struct("<HBBIdfifff3fHH11IIIff")
+#: device_id, mode, reserved, seq, t_host, α, β, d, ttl, F, epoch
+CMD = struct.Struct("<HBBIdfffffI")
+STATE = struct.Struct("<HBBIdfifff3fHH12IIIffI")
 INFO_REQ = struct.Struct("<HHI")
-INFO = struct.Struct("<HBB16s16sIff5f5f")
+INFO = struct.Struct("<HBB16s16sIff5f5fI")
+#: the device epoch the commands echo (the test reads it from the device's States)
+EPOCH = [0]
 
 
 def pt(mtype: int, body: bytes) -> bytes:
-    return HDR.pack(b"PT", 1, mtype, len(body)) + body
+    return HDR.pack(b"PT", 2, mtype, len(body)) + body
 
 
 def command(seq: int, *, dev: int = DEV, d: float = 0.003, alpha: float = 0.1,
             ttl: float = 0.5) -> bytes:
-    return pt(1, CMD.pack(dev, 0, 0, seq, time.monotonic(), alpha, 0.0, d, ttl, 0.0))
+    return pt(1, CMD.pack(dev, 0, 0, seq, time.monotonic(), alpha, 0.0, d, ttl, 0.0,
+                          EPOCH[0]))
 
 
 def state(dev: int = DEV) -> bytes:
     return pt(2, STATE.pack(dev, 1, 0, 9, 1.0, 2.0, 100, 0.2, 0.0, 0.004, 1500.0, 1500.0,
-                            1500.0, 0, 0, *([0] * 11), 0, 0, 0.0, 1.5))
+                            1500.0, 0, 0, *([0] * 12), 0, 0, 0.0, 1.5, 1))
 
 
 def info_request(dev: int = DEV, seq: int = 1) -> bytes:
@@ -63,8 +67,8 @@ def info_request(dev: int = DEV, seq: int = 1) -> bytes:
 
 
 def info(dev: int = DEV) -> bytes:
-    return pt(4, INFO.pack(dev, 1, 0, b"evil", b"9.9", 0, 100.0, 0.05, 2.5, 1.0, 0.2, 1e4, 3.3,
-                           0.5, 0.05, 50.0, 500.0, 2500.0))
+    return pt(4, INFO.pack(dev, 2, 0, b"evil", b"9.9", 0, 100.0, 0.05, 2.5, 1.0, 0.2, 1e4, 3.3,
+                           0.5, 0.05, 50.0, 500.0, 2500.0, 1))
 
 
 def crc16(data: bytes) -> int:  # CRC-16/CCITT-FALSE, as protocol.md states it
@@ -95,15 +99,16 @@ def serial_frame(msg: bytes) -> bytes:
 
 
 def can_id(kind: int, tag: int, index: int, dev: int = DEV) -> int:
-    return 1 << 26 | kind << 24 | (tag & 0xF) << 20 | index << 16 | dev
+    return 2 << 26 | kind << 24 | (tag & 0xF) << 20 | index << 16 | dev
 
 
 def can_command(seq: int, dev: int = DEV) -> list[tuple[int, bytes]]:
-    """The three frames of a COMMAND group (kind 0), quanta from the CAN table."""
+    """The four frames of a COMMAND group (kind 0), quanta from the CAN table."""
     f0 = struct.pack("<IHBB", seq, 500, 0, 0)
     f1 = struct.pack("<d", time.monotonic())
     f2 = struct.pack("<hhHH", 1000, 0, 3000, 0)  # α 0.1 rad, β 0, d 3 mm, F 0
-    return [(can_id(0, seq, i, dev), f) for i, f in enumerate((f0, f1, f2))]
+    f3 = struct.pack("<II", EPOCH[0], 0)
+    return [(can_id(0, seq, i, dev), f) for i, f in enumerate((f0, f1, f2, f3))]
 
 
 # ---- the device under attack ----------------------------------------------------------------
@@ -185,6 +190,7 @@ def test_no_path_but_the_command_path_changes_the_platform(device: Any) -> None:
     svc, ep, pty, bus, links = device
     zl, sl, cl = links
     rest = svc.state(time.monotonic()).pulses_us
+    EPOCH[0] = svc.epoch  # what its States carry (offset 122): the commands echo it
     peer = zenoh.open(make_config(connect=[ep]))
     try:
         key = f"{PREFIX}/thimble/{DEV}"
@@ -226,8 +232,8 @@ def test_no_path_but_the_command_path_changes_the_platform(device: Any) -> None:
         # -- CAN: STATE and INFO kinds, a standard-id frame, another device's command
         st_frames = [(can_id(2, 9, 0), struct.pack("<Ii", 9, 0))] + [
             (can_id(2, 9, i), bytes(8)) for i in range(1, 6)]
-        raw_info = info() + b"\x00\x00"
-        info_frames = [(can_id(3, 1, i), raw_info[8 * i:8 * i + 8]) for i in range(12)]
+        raw_info = info() + bytes(6)
+        info_frames = [(can_id(3, 1, i), raw_info[8 * i:8 * i + 8]) for i in range(13)]
         for arb, data in st_frames + info_frames:
             bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=True))
         want[Reject.BAD_TYPE] += 2  # a device link receives no State, no Info

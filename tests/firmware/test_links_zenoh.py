@@ -106,7 +106,8 @@ def test_zenoh_two_processes(device_process):
         def echoed() -> bool:
             nonlocal seq
             seq += 1
-            host.send(Command(DEV, seq, time.monotonic(), 0.1, 0.0, 0.001, 0.2))
+            host.send(Command(DEV, seq, time.monotonic(), 0.1, 0.0, 0.001, 0.2,
+                              epoch=host.epoch))
             time.sleep(0.01)
             st = host.latest(State)
             return st is not None and st.msg.adc_raw >= 1

@@ -52,35 +52,36 @@ DOC = ROOT / "docs" / "protocol.md"
 
 GOLDEN_MESSAGES: dict[str, object] = {
     "command-pose": Command(
-        device_id=1, seq=42, t_host=1234.5, alpha=0.25, beta=-0.125, d=0.002, ttl=0.1
+        device_id=1, seq=42, t_host=1234.5, alpha=0.25, beta=-0.125, d=0.002, ttl=0.1,
+        epoch=0x5EED1234,
     ),
     "command-force": Command(
         device_id=2, seq=0xDEADBEEF, t_host=0.0, alpha=0.0, beta=0.1, d=0.0, ttl=0.05,
-        mode=CommandMode.FORCE, force_target=1.5,
+        mode=CommandMode.FORCE, force_target=1.5, epoch=0xCAFEF00D,
     ),
     "state-active": State(
         device_id=1, seq=1000, t_device=567.25, force=1.25, adc_raw=312, alpha=0.25,
         beta=-0.125, d=0.002, pulses_us=(1500.0, 1437.5, 1562.5), mode=Mode.ACTIVE,
-        reason=ModeReason.NONE, rejected=(0, 0, 0, 0, 0, 2, 1, 0, 3, 0, 0), watchdog_trips=1,
-        overruns=4, flags=StateFlags.CALIBRATED | StateFlags.SATURATED, force_target=1.5,
-        force_max=2.25,
+        reason=ModeReason.NONE, rejected=(0, 0, 0, 0, 0, 2, 1, 0, 3, 0, 0, 5),
+        watchdog_trips=1, overruns=4, flags=StateFlags.CALIBRATED | StateFlags.SATURATED,
+        force_target=1.5, force_max=2.25, epoch=0x5EED1234,
     ),
     "state-safe-watchdog": State(
         device_id=1, seq=1001, t_device=567.3, force=0.0, adc_raw=0, alpha=0.0, beta=0.0,
         # the safe pose's pulses with the default geometry (1366.67 µs, as binary32)
         d=0.0, pulses_us=(1366.6666259765625,) * 3, mode=Mode.SAFE, reason=ModeReason.WATCHDOG,
         rejected=(0,) * N_REJECT, watchdog_trips=2, overruns=0,
-        flags=StateFlags.FEEDBACK_STALE | StateFlags.CALIBRATED,
+        flags=StateFlags.FEEDBACK_STALE | StateFlags.CALIBRATED, epoch=0x5EED1234,
     ),
     "info-request": InfoRequest(device_id=1, seq=7),
     "info": Info(
-        device_id=1, name="index", firmware_version="0.1.0", protocol_version=1,
+        device_id=1, name="index", firmware_version="0.1.0", protocol_version=2,
         calibration=Calibration(a=2.5, n=1.0, break_force=0.2, r_m=10000.0, v_supply=3.3),
         limits=Limits(
             tilt_max=0.5236, d_max=0.004, force_cap=8.0, pulse_min_us=1000.0,
             pulse_max_us=2000.0,
         ),
-        geometry_hash=0x1234ABCD, rate_hz=100.0, watchdog_s=0.05,
+        geometry_hash=0x1234ABCD, rate_hz=100.0, watchdog_s=0.05, epoch=0x5EED1234,
     ),
 }
 SERIAL_GOLDEN = ("command-pose", "state-active")
@@ -167,7 +168,7 @@ def test_golden_can_frames(name):
     assert out[:-1] == [None] * (len(frames) - 1)
     got = out[-1]
     msg = GOLDEN_MESSAGES[name]
-    if isinstance(msg, State):  # one counter per group on CAN: slot seq % 13
+    if isinstance(msg, State):  # one counter per group on CAN: slot seq % 14
         k = msg.seq % canmap.N_COUNTERS
         counters = [0] * canmap.N_COUNTERS
         counters[k] = (*msg.rejected, msg.watchdog_trips, msg.overruns)[k]
@@ -177,9 +178,10 @@ def test_golden_can_frames(name):
 
 
 def test_header_and_sizes():
-    assert MAGIC == b"PT" and PROTOCOL_VERSION == 1 and HEADER.size == 6
-    assert SIZE == {Command: 42, State: 118, InfoRequest: 14, Info: 94}
-    assert N_REJECT == 11 and [r.value for r in Reject] == list(range(11))
+    assert MAGIC == b"PT" and PROTOCOL_VERSION == 2 and HEADER.size == 6
+    assert SIZE == {Command: 46, State: 126, InfoRequest: 14, Info: 98}
+    assert N_REJECT == 12 and [r.value for r in Reject] == list(range(12))
+    assert Reject.WRONG_EPOCH == 11
 
 
 def test_protocol_error_is_a_thimble_error():
@@ -207,7 +209,7 @@ texts = st.text(max_size=16).filter(lambda s: "\0" not in s and len(s.encode()) 
 commands = st.builds(
     Command, device_id=u16, seq=u32, t_host=times, alpha=angles, beta=angles,
     d=f32_in(0.0, f32(0.05)), ttl=f32_in(1e-6, 10.0), mode=st.sampled_from(CommandMode),
-    force_target=f32_in(0.0, 50.0),
+    force_target=f32_in(0.0, 50.0), epoch=u32,
 )
 states = st.builds(
     State, device_id=u16, seq=u32, t_device=times, force=f32_in(-100.0, 100.0),
@@ -215,18 +217,18 @@ states = st.builds(
     d=f32_in(0.0, f32(0.05)), pulses_us=st.tuples(*[f32_in(0.0, 5000.0)] * 3),
     mode=st.sampled_from(Mode), reason=st.sampled_from(ModeReason),
     rejected=st.tuples(*[u32] * N_REJECT), watchdog_trips=u32, overruns=u32,
-    flags=st.integers(0, 15).map(StateFlags),
+    flags=st.integers(0, 15).map(StateFlags), epoch=u32,
 )
 requests = st.builds(InfoRequest, device_id=u16, seq=u32)
 pulse_pairs = st.tuples(f32_in(0.0, 5000.0), f32_in(0.0, 5000.0)).filter(lambda p: p[0] < p[1])
 infos = st.builds(
-    lambda dev, name, fw, pv, cal, lim, pp, gh, rate, wd: Info(
-        dev, name, fw, pv, cal, Limits(*lim, *pp), gh, rate, wd),
+    lambda dev, name, fw, pv, cal, lim, pp, gh, rate, wd, ep: Info(
+        dev, name, fw, pv, cal, Limits(*lim, *pp), gh, rate, wd, ep),
     u16, texts, texts, st.integers(1, 255),
     st.builds(Calibration, f32_in(1e-6, 1e12), f32_in(1e-3, 10.0), f32_in(0.0, 100.0),
               f32_in(1.0, 1e8), f32_in(0.1, 30.0)),
     st.tuples(f32_in(1e-3, f32(math.pi)), f32_in(1e-6, f32(0.05)), f32_in(1e-3, 100.0)),
-    pulse_pairs, u32, f32_in(1e-3, 10000.0), f32_in(1e-3, 10.0),
+    pulse_pairs, u32, f32_in(1e-3, 10000.0), f32_in(1e-3, 10.0), u32,
 )
 messages = st.one_of(commands, states, requests, infos)
 
@@ -359,10 +361,50 @@ def test_reject_bad_magic():
 
 def test_reject_bad_version():
     buf = bytearray(encode(CMD))
-    buf[2] = 2
-    assert reason_of(bytes(buf)) is Reject.BAD_VERSION
-    buf[2] = 0
-    assert reason_of(bytes(buf)) is Reject.BAD_VERSION
+    for v in (1, 3, 0, 255):
+        buf[2] = v
+        assert reason_of(bytes(buf)) is Reject.BAD_VERSION
+
+
+V1_HDR = struct.Struct("<2sBBH")
+
+
+def _v1(mtype: int, body: bytes) -> bytes:
+    """A version-1 frame (the layouts of the previous release, packed by hand)."""
+    return V1_HDR.pack(b"PT", 1, mtype, len(body)) + body
+
+
+V1_FRAMES = {  # version 1: Command 42 bytes, State 118, InfoRequest 14, Info 94
+    "command": _v1(1, struct.pack("<HBBIdfffff", 1, 0, 0, 42, 1234.5, 0.25, -0.125, 0.002,
+                                  0.1, 0.0)),
+    "state": _v1(2, bytes(112)),
+    "info_request": _v1(3, struct.pack("<HHI", 1, 0, 7)),
+    "info": _v1(4, struct.pack("<HBB", 1, 1, 0) + bytes(84)),
+}
+
+
+@pytest.mark.parametrize("kind", list(V1_FRAMES))
+def test_a_version_1_frame_is_bad_version_never_bad_length(kind):
+    """Every layout changed size in version 2: the version byte is checked before the
+    length, so an old peer's frame is named by its version, and frame_version reads it."""
+    from pi_thimble.protocol import frame_version
+
+    buf = V1_FRAMES[kind]
+    with pytest.raises(ProtocolError) as ei:
+        decode(buf)
+    assert ei.value.reason is Reject.BAD_VERSION
+    assert "version=1" in ei.value.detail and "speaks 2" in ei.value.detail
+    assert frame_version(buf) == 1
+    assert frame_version(encode(CMD)) is None and frame_version(b"XX\x01") is None
+
+
+def test_version_mismatch_text_names_both_versions_and_the_fix():
+    from pi_thimble.protocol import version_mismatch_text
+
+    old = version_mismatch_text("thimble 3", 1)
+    assert "version 1" in old and "speaks 2" in old and "thimble-host deploy" in old
+    assert "\n" not in old
+    assert "update this host" in version_mismatch_text("thimble 3", 3)
 
 
 def test_reject_bad_type():
@@ -413,7 +455,7 @@ def test_reject_not_finite_state(index):
     assert reason_of(patched(STATE, STATE_LAYOUT, index, fmt, math.nan)) is Reject.NOT_FINITE
 
 
-@pytest.mark.parametrize("index", range(6, 18))
+@pytest.mark.parametrize("index", range(6, 18))  # the floats (18: the epoch, a u32)
 def test_reject_not_finite_info(index):
     assert reason_of(patched(INFO, INFO_LAYOUT, index, "f", math.inf)) is Reject.NOT_FINITE
 

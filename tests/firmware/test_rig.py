@@ -164,9 +164,9 @@ def test_two_thimbles_one_loop_each_its_own_safety() -> None:
             while time.monotonic() < t_end:
                 seq += 1
                 s1.on_message(Command(device_id=1, seq=seq, t_host=time.monotonic(), alpha=0.0,
-                                      beta=0.0, d=0.002, ttl=1.0))
+                                      beta=0.0, d=0.002, ttl=1.0, epoch=s1.epoch))
                 s2.on_message(Command(device_id=1, seq=seq, t_host=time.monotonic(), alpha=0.0,
-                                      beta=0.0, d=0.002, ttl=1.0))  # wrong id: refused
+                                      beta=0.0, d=0.002, ttl=1.0, epoch=s2.epoch))  # wrong id
                 time.sleep(0.01)
             assert s1.safety.mode == Mode.ACTIVE and s2.safety.mode != Mode.ACTIVE
             assert s2.stats().commands_applied == 0 and s1.stats().commands_applied > 10

@@ -33,7 +33,8 @@ def test_emulated_thimble_over_mutual_tls(pki, tmp_path) -> None:
                 assert time.monotonic() < deadline, services.log_text("dev3")
                 seq += 1
                 link.send(Command(device_id=3, seq=seq, t_host=time.monotonic(), alpha=0.0,
-                                  beta=0.0, d=0.001, ttl=1.0, mode=CommandMode.POSE))
+                                  beta=0.0, d=0.001, ttl=1.0, mode=CommandMode.POSE,
+                                  epoch=link.epoch))
                 time.sleep(0.01)
         finally:
             link.close()

@@ -25,6 +25,7 @@ from typing import ClassVar, Literal
 from pi_thimble.errors import LinkError
 from pi_thimble.protocol import (
     N_REJECT,
+    PROTOCOL_VERSION,
     Command,
     Info,
     InfoRequest,
@@ -33,6 +34,8 @@ from pi_thimble.protocol import (
     Reject,
     State,
     decode,
+    frame_version,
+    version_mismatch_text,
 )
 
 log = logging.getLogger(__name__)
@@ -133,6 +136,8 @@ class Link(ABC):
         self._dropped = 0
         self._cb_errors = 0
         self._req_seq = 0
+        self._peer_version: int | None = None
+        self._version_refused = 0
         self._closed = False
         self._receives = RECEIVES[role]
         self._sends = SENDS[role]
@@ -184,6 +189,32 @@ class Link(ABC):
         with self._lock:
             return tuple(self._rejected)
 
+    @property
+    def epoch(self) -> int:
+        """Host role: the device epoch of the newest State received, which every Command
+        must echo (0 before the first State: the device refuses it as WRONG_EPOCH)."""
+        rx = self._latest.get(State)
+        return 0 if rx is None else int(rx.msg.epoch)  # type: ignore[union-attr]
+
+    @property
+    def peer_version(self) -> int | None:
+        """The protocol version of the last frame of *another* version received (counted
+        BAD_VERSION); None while every frame spoke this side's version."""
+        return self._peer_version
+
+    def version_text(self) -> str | None:
+        """One line naming the peer's version, this side's and the fix; None without a
+        mismatch."""
+        v = self._peer_version
+        if v is None:
+            return None
+        if self.role == "host":
+            return version_mismatch_text(f"thimble {self.device_id}", v)
+        fix = ("update that host (git pull, make env)" if v < PROTOCOL_VERSION else
+               "update this thimble: thimble-host deploy <user>@<pi> --config <its config>")
+        return (f"{self.describe()}: a peer speaks protocol version {v}, thimble "
+                f"{self.device_id} speaks {PROTOCOL_VERSION}: {fix}")
+
     def request_info(self, timeout: float = 1.0) -> Info | None:
         """Host side: ask the device for its Info and wait up to ``timeout`` [s] for it."""
         if self.role != "host":
@@ -191,6 +222,7 @@ class Link(ABC):
         with self._lock:
             before = self._latest.get(Info)
             n0 = before.count if before else 0
+            v0 = self._version_refused
             self._req_seq = (self._req_seq + 1) & 0xFFFF_FFFF
             seq = self._req_seq
         self.send(InfoRequest(device_id=self.device_id, seq=seq))
@@ -200,6 +232,8 @@ class Link(ABC):
                 cur = self._latest.get(Info)
                 if cur is not None and cur.count > n0:
                     return cur.msg  # type: ignore[return-value]
+                if self._version_refused > v0:  # answered in another version: peer_version
+                    return None
                 left = deadline - time.monotonic()
                 if left <= 0 or self._closed:
                     return None
@@ -252,13 +286,33 @@ class Link(ABC):
         try:
             msg = decode(payload)
         except ProtocolError as e:
-            self._reject(e.reason)
+            self._reject_frame(e, payload)
             return
         self._deliver(msg, t_rx)
 
     def _reject(self, reason: Reject) -> None:
         with self._lock:
             self._rejected[int(reason)] += 1
+
+    def _reject_frame(self, e: ProtocolError, payload: bytes) -> None:
+        """Count a frame that did not decode; one of another protocol version is also
+        remembered and named (:meth:`_note_version`)."""
+        self._reject(e.reason)
+        if e.reason is Reject.BAD_VERSION:
+            v = frame_version(payload)
+            if v is not None:
+                self._note_version(v)
+
+    def _note_version(self, version: int) -> None:
+        """A frame of protocol ``version`` (not this side's) arrived: remembered as
+        :attr:`peer_version` and logged by name, the first time and every 1000th."""
+        with self._lock:
+            self._peer_version = version
+            self._version_refused += 1
+            n = self._version_refused
+        if n == 1 or n % 1000 == 0:
+            log.warning("%s (%d frames of version %d refused so far)", self.version_text(), n,
+                        version)
 
     def _deliver(self, msg: Message, t_rx: float | None = None, answer_info: bool = True) -> None:
         """Accept one decoded message: role and device checks, gaps, latest, callbacks."""
@@ -272,6 +326,8 @@ class Link(ABC):
         if msg.device_id != self.device_id:
             self._reject(Reject.WRONG_DEVICE)
             return
+        if self._peer_version is not None:  # the peer speaks this side's version again
+            self._peer_version = None
         seq = getattr(msg, "seq", None)
         latest = self._latest
         rx = _new(Received)

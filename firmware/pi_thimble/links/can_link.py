@@ -12,10 +12,10 @@ import logging
 import threading
 from typing import Any
 
-from pi_thimble.canmap import DEVICE_MASK, CanReassembler, device_filter, to_frames
+from pi_thimble.canmap import DEVICE_MASK, CanReassembler, device_filter, parse_id, to_frames
 from pi_thimble.errors import LinkError
 from pi_thimble.links.base import InfoProvider, Link, OnMessage, Role
-from pi_thimble.protocol import Info, Message, ProtocolError
+from pi_thimble.protocol import Info, Message, ProtocolError, Reject
 
 log = logging.getLogger(__name__)
 
@@ -100,6 +100,8 @@ class CanLink(Link):
                 msg = self._reasm.feed(m.arbitration_id, bytes(m.data), m.is_extended_id)
             except ProtocolError as e:
                 self._reject(e.reason)
+                if e.reason is Reject.BAD_VERSION:
+                    self._note_version(parse_id(m.arbitration_id).version)
                 continue
             if msg is not None:
                 self._deliver(msg)

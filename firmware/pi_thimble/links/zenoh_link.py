@@ -40,6 +40,7 @@ from pi_thimble.protocol import (
     State,
     decode,
     encode,
+    frame_version,
 )
 
 log = logging.getLogger(__name__)
@@ -146,7 +147,7 @@ class ZenohLink(Link):
         try:
             msg = decode(payload)
         except ProtocolError as e:
-            self._reject(e.reason)
+            self._reject_frame(e, payload)
             return
         if type(msg) is not self._key_type:  # one message type per key
             self._reject(Reject.BAD_TYPE)
@@ -172,6 +173,13 @@ class ZenohLink(Link):
                     try:
                         msg = decode(raw)
                     except ProtocolError as e:
+                        if e.reason is Reject.BAD_VERSION:  # an old (or newer) host: named
+                            v = frame_version(raw)
+                            if v is not None:
+                                self._note_version(v)
+                            self._query_rejected(query, e.reason, self.version_text() or
+                                                 f"bad InfoRequest: {e.detail}")
+                            return
                         self._query_rejected(query, e.reason, f"bad InfoRequest: {e.detail}")
                         return
                     if type(msg) is not InfoRequest:  # a Command here is never applied
@@ -199,10 +207,14 @@ class ZenohLink(Link):
             if sample is None:
                 log.warning("%s: info query answered with an error", self.describe())
                 return
+            raw = sample.payload.to_bytes()
             try:
-                msg = decode(sample.payload.to_bytes())
+                msg = decode(raw)
             except ProtocolError as e:
-                self._reject(e.reason)
+                self._reject_frame(e, raw)
+                if e.reason is Reject.BAD_VERSION:
+                    with self._info_cv:  # request_info waits: it learns the version at once
+                        self._info_cv.notify_all()
                 return
             if type(msg) is not Info:  # a State in a reply never becomes the latest State
                 self._reject(Reject.BAD_TYPE)

@@ -48,7 +48,9 @@ def table(rows: list[dict[str, Any]]) -> str:
         loss = f"{100 * r['loss_rate']:.1f} %" if r["received"] else "-"
         lines.append((
             str(r["id"]), _fmt(r["name"]), "yes" if r["alive"] else "no", _fmt(r["mode"]),
-            _fmt(r["firmware_version"]), _fmt(r["protocol_version"]), link,
+            _fmt(r["firmware_version"]),
+            _fmt(r["protocol_version"]) + (" (≠ host)" if r.get("protocol_mismatch") else ""),
+            link,
             _fmt(r["age_s"], ".3f"), loss,
         ))
     widths = [max(len(row[i]) for row in lines) for i in range(len(head))]
@@ -66,8 +68,8 @@ def run(args: argparse.Namespace) -> int:
         with ThimbleDirectory(session, args.prefix) as directory:
             time.sleep(args.seconds)
             # give pending info queries of live thimbles a last chance
-            directory.wait_for(lambda es: all(e.info is not None for e in es if e.alive),
-                               timeout=1.0)
+            directory.wait_for(lambda es: all(e.info is not None or e.version_mismatch
+                                              for e in es if e.alive), timeout=1.0)
             entries = directory.entries()
             rows = [e.to_dict() for e in entries]
     # --- duplicate ids: a clash is reported by name, never merged into one row ---
@@ -79,6 +81,9 @@ def run(args: argparse.Namespace) -> int:
         print(table(rows))
         for text in clashes:
             print(f"CLASH: {text}")
+        for e in entries:  # another protocol version: named, with the fix
+            if e.version_mismatch:
+                print(f"VERSION: {e.version_text()}")
     else:
         print(f"no thimbles seen under {args.prefix}/thimble/* in {args.seconds:g} s",
               file=sys.stderr)
