@@ -100,7 +100,7 @@ def test_info_local_and_remote(tmp_path: Path, service_factory, host_factory) ->
     r = cli("info", "--json")
     assert r.returncode == 0, r.stderr
     local = json.loads(r.stdout)
-    assert local["protocol_version"] == 1 and local["firmware_version"]
+    assert local["protocol_version"] == 2 and local["firmware_version"]
     assert local["geometry_hash"].startswith("0x")
     svc = service_factory()
     host_factory(svc)  # the service is up and publishing

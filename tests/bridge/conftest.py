@@ -25,6 +25,7 @@ from pi_thimble.links.base import Link
 from pi_thimble.net import free_port
 from pi_thimble.protocol import (
     N_REJECT,
+    PROTOCOL_VERSION,
     Calibration,
     Command,
     Info,
@@ -106,14 +107,19 @@ def null_modem() -> Iterator[NullModem]:
         nm.close()
 
 
+#: the device epoch of every stand-in's States and Info
+FAKE_EPOCH = 0x0E90C4A1
+
+
 def make_info(device_id: int, name: str = "index") -> Info:
     """A plausible Info for a stand-in device."""
     return Info(
-        device_id=device_id, name=name, firmware_version="0.1.0-test", protocol_version=1,
+        device_id=device_id, name=name, firmware_version="0.1.0-test",
+        protocol_version=PROTOCOL_VERSION,
         calibration=Calibration(a=0.08, n=1.0, break_force=0.2, r_m=10_000.0, v_supply=3.3),
         limits=Limits(tilt_max=0.52, d_max=0.004, force_cap=8.0, pulse_min_us=1000.0,
                       pulse_max_us=2000.0),
-        geometry_hash=0x1234ABCD, rate_hz=100.0, watchdog_s=0.05,
+        geometry_hash=0x1234ABCD, rate_hz=100.0, watchdog_s=0.05, epoch=FAKE_EPOCH,
     )
 
 
@@ -159,6 +165,7 @@ class FakeThimble:
             mode=Mode.ACTIVE if last else Mode.SAFE,
             reason=ModeReason.NONE if last else ModeReason.STARTUP,
             rejected=(0,) * N_REJECT, watchdog_trips=0, overruns=0, flags=StateFlags.CALIBRATED,
+            epoch=FAKE_EPOCH,
         )
 
     def _run(self) -> None:

@@ -163,3 +163,53 @@ def test_client_over_zenoh(zenoh_pair, fake_thimble, wait_until, prefix) -> None
     assert client.link.closed  # the client opened the link, so it closed it
     with pytest.raises(LinkError):
         client.command(0.0, 0.0, 0.0)
+
+
+
+def test_commands_echo_the_device_epoch(null_modem, fake_thimble, wait_until) -> None:
+    """Every command carries the epoch of the newest State (the stand-in's), by itself."""
+    dev = fake_thimble(
+        lambda on_msg, info: SerialLink(null_modem.path_a, "device", 7, on_message=on_msg,
+                                       info_provider=info), device_id=7)
+    with ThimbleClient(SerialLink(null_modem.path_b, "host", 7)) as client:
+        assert client.epoch == 0  # nothing heard yet: such a command would be refused
+        assert wait_until(lambda: client.state() is not None, 5.0)
+        want = client.state().epoch
+        assert want != 0 and client.epoch == want
+        assert client.command(0.0, 0.0, 0.001).epoch == want
+        assert wait_until(lambda: any(c.epoch == want for c in dev.commands), 5.0)
+
+
+def test_a_thimble_of_protocol_1_is_refused_by_name(null_modem, wait_until) -> None:
+    """A thimble that still speaks version 1 (its frames packed by hand): its States are
+    BAD_VERSION at the host's link, never BAD_LENGTH, and the client refuses to command it
+    with one line naming both versions and the fix."""
+    import os
+    import struct
+
+    from pi_thimble.framing import frame
+    from pi_thimble.protocol import Reject
+
+    from host.bridge.client import VersionMismatch
+
+    v1_state = struct.pack("<2sBBH", b"PT", 1, 2, 112) + struct.pack("<H", 7) + bytes(110)
+    fd = os.open(null_modem.path_a, os.O_RDWR | os.O_NOCTTY)
+    try:
+        with ThimbleClient(SerialLink(null_modem.path_b, "host", 7)) as client:
+            def heard() -> bool:
+                os.write(fd, frame(v1_state))
+                return client.version_problem() is not None
+
+            assert wait_until(heard, 5.0)
+            counts = client.link.stats.rejected
+            assert counts[Reject.BAD_VERSION] >= 1 and counts[Reject.BAD_LENGTH] == 0
+            with pytest.raises(VersionMismatch) as ei:
+                client.command(0.0, 0.0, 0.001)
+            text = str(ei.value)
+            assert "protocol version 1" in text and "this host speaks 2" in text
+            assert "thimble-host deploy" in text and "\n" not in text
+            with pytest.raises(VersionMismatch):
+                client.check_version(0.2)
+            assert client.stats().commands_sent == 0
+    finally:
+        os.close(fd)

@@ -36,7 +36,7 @@ def test_native_thimble_is_discovered(zenoh_pair, fake_thimble, prefix) -> None:
         entry = directory.get(5)
         assert entry is not None and entry.alive and entry.link == "zenoh" and not entry.bridged
         assert entry.info is not None and entry.name == "index"
-        assert entry.info.firmware_version == "0.1.0-test" and entry.info.protocol_version == 1
+        assert entry.info.firmware_version == "0.1.0-test" and entry.info.protocol_version == 2
         assert entry.state is not None and entry.state.mode == Mode.SAFE
         assert entry.age is not None and 0.0 <= entry.age < 1.0
         assert 0.1 < entry.loss_rate < 0.6  # every 5th state never sent: 20 %
@@ -88,7 +88,7 @@ def test_devices_cli_json(fake_thimble, prefix, endpoint, processes, thimble_hos
     row = rows[0]
     assert row["alive"] and row["link"] == "zenoh" and not row["bridged"]
     assert row["name"] == "index" and row["firmware_version"] == "0.1.0-test"
-    assert row["protocol_version"] == 1 and row["mode"] == "SAFE"
+    assert row["protocol_version"] == 2 and row["mode"] == "SAFE"
     assert row["received"] > 10 and row["age_s"] is not None and row["age_s"] < 1.0
     assert 0.0 <= row["loss_rate"] < 0.5  # none sent are withheld; a loaded machine drops some
 
@@ -110,7 +110,7 @@ def test_devices_table_layout() -> None:
 
     rows = [
         {"id": 1, "name": "thumb", "alive": True, "mode": "ACTIVE", "firmware_version": "0.1.0",
-         "protocol_version": 1, "link": "serial", "bridged": True, "age_s": 0.0123,
+         "protocol_version": 2, "link": "serial", "bridged": True, "age_s": 0.0123,
          "received": 200, "loss_rate": 0.015},
         {"id": 12, "name": None, "alive": False, "mode": None, "firmware_version": None,
          "protocol_version": None, "link": "zenoh", "bridged": False, "age_s": None,

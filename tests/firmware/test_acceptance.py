@@ -358,3 +358,67 @@ def test_a_lossy_reordering_duplicating_link_costs_only_the_late_copies() -> Non
             assert r in (Reject.STALE, Reject.DUPLICATE), r
             assert c.seq in seen or c.seq < newest  # a second copy, or late
     assert len(seen) > 0.85 * 5000
+
+
+# ----------------------------------------------------------------------------- version 2
+
+
+def test_another_epoch_is_wrong_epoch_whatever_its_seq_t_host_and_ttl() -> None:
+    s, seq, t, rx = _steady(20)
+    for c in (cmd(seq=seq, t=t, epoch=9), cmd(seq=seq + 5, t=t + 1000.0, ttl=10.0, epoch=9),
+              cmd(seq=seq, t=t, ttl=1e-6, epoch=9), cmd(seq=seq - 3, t=t - 60.0, epoch=0)):
+        assert check(c, rx, DEV, s, epoch=0x1234) is Reject.WRONG_EPOCH, c
+    # checked after the device id, before the series and the ttl
+    assert check(cmd(device_id=DEV + 1, epoch=9), rx, DEV, s, epoch=0x1234) is \
+        Reject.WRONG_DEVICE
+    ok = check(cmd(seq=seq, t=t, epoch=0x1234), rx, DEV, s, epoch=0x1234)
+    assert isinstance(ok, Accepted) and ok.in_control
+
+
+def test_an_outlier_is_not_in_control_the_host_is() -> None:
+    s, seq, t, rx = _steady(50)
+    r = check(cmd(seq=seq + 100_000, t=t), rx, DEV, s)
+    assert isinstance(r, Accepted) and r.new_series and not r.in_control
+    back = check(cmd(seq=seq, t=t), rx + 0.001, DEV, r.state)
+    assert isinstance(back, Accepted) and back.in_control and not back.new_series
+
+
+@pytest.mark.parametrize("ahead_ms", [22.0, 25.0, 29.0, 29.9, 30.0, 30.5, 31.0, 35.0])
+def test_series_at_the_ahead_bound_never_cost_the_host_a_command(ahead_ms: float) -> None:
+    """Eight interleaved attacker series of two frames each, ``ahead_ms`` ahead of the host's
+    clock (± 1 ms of jitter on each frame): every host command is accepted into the host's own
+    series, and that series is never forgotten to make room."""
+    import random
+
+    rng = random.Random(int(ahead_ms * 10))
+    s, seq, t, rx = _steady(50)
+    lost = 0
+    a_seq = [rng.randrange(1 << 32) for _ in range(8)]
+    for k in range(200):
+        out = check(cmd(seq=seq, t=t), rx, DEV, s)
+        if isinstance(out, Accepted):
+            assert not out.new_series and out.in_control, k
+            s = out.state
+        else:
+            lost += 1
+        if k < 160:  # the attack: a frame of series k % 8 after each host command
+            i = k % 8
+            a_seq[i] = (a_seq[i] + 1) % (1 << 32)
+            jitter = rng.uniform(-0.001, 0.001)
+            a = check(cmd(seq=a_seq[i], t=t + ahead_ms / 1000.0 + jitter), rx + 0.002, DEV, s)
+            if isinstance(a, Accepted):
+                s = a.state
+        seq, t, rx = seq + 1, t + 0.01, rx + 0.01
+    assert lost == 0
+
+
+def test_a_burst_of_new_series_never_evicts_the_series_in_control() -> None:
+    s, seq, t, rx = _steady(30)
+    for j in range(20):  # 20 two-frame series in one burst, each later than the last
+        for n in range(2):
+            r = check(cmd(seq=10_000 * (j + 1) + n, t=t + 0.001 * j + 1e-4 * n), rx, DEV, s)
+            if isinstance(r, Accepted):
+                s = r.state
+    assert any(k.seq == seq - 1 for k in (s.current, *s.others))  # the host's last
+    out = check(cmd(seq=seq, t=t), rx, DEV, s)  # the host's next, behind the burst's
+    assert isinstance(out, Accepted) and not out.new_series and out.in_control

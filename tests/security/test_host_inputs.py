@@ -32,22 +32,22 @@ _spec.loader.exec_module(_net)  # type: ignore[union-attr]
 DEV = 6
 PREFIX = "hostin"
 HDR = struct.Struct("<2sBBH")
-STATE = struct.Struct("<HBBIdfifff3fHH11IIIff")
-INFO = struct.Struct("<HBB16s16sIff5f5f")
+STATE = struct.Struct("<HBBIdfifff3fHH12IIIffI")
+INFO = struct.Struct("<HBB16s16sIff5f5fI")
 
 
 def pt(mtype: int, body: bytes) -> bytes:
-    return HDR.pack(b"PT", 1, mtype, len(body)) + body
+    return HDR.pack(b"PT", 2, mtype, len(body)) + body
 
 
 def forged_state(seq: int, force: float, dev: int = DEV) -> bytes:
     return pt(2, STATE.pack(dev, 1, 0, seq, time.monotonic(), force, 0, 0.0, 0.0, 0.0,
-                            1500.0, 1500.0, 1500.0, 0, 0, *([0] * 11), 0, 0, 0.0, 1.5))
+                            1500.0, 1500.0, 1500.0, 0, 0, *([0] * 12), 0, 0, 0.0, 1.5, 1))
 
 
 def forged_info(dev: int = DEV) -> bytes:  # limits as wide as the protocol allows
-    return pt(4, INFO.pack(dev, 1, 0, b"evil", b"9.9", 0, 100.0, 0.05, 2.5, 1.0, 0.2, 1e4, 3.3,
-                           math.pi, 0.05, 100.0, 0.0, 5000.0))
+    return pt(4, INFO.pack(dev, 2, 0, b"evil", b"9.9", 0, 100.0, 0.05, 2.5, 1.0, 0.2, 1e4, 3.3,
+                           math.pi, 0.05, 100.0, 0.0, 5000.0, 1))
 
 
 def test_forged_states_and_info_replies_at_the_host() -> None:
