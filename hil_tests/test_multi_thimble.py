@@ -293,3 +293,142 @@ def test_bench_two_thimbles_prints_the_figures() -> None:
     assert two["periods"][0] == two["periods"][1] > 50  # one loop serves both
     assert all(n > 10 for n in two["commands_applied"])
     assert d["zenoh_floor"]["links"] == 2 and d["zenoh_floor"]["commands_received"] > 10
+
+
+def test_sigterm_publishes_each_thimbles_released_state(tmp_path: Path) -> None:
+    """As a single thimble does: on SIGTERM, SAFE/SHUTDOWN while ramping, then one last State
+    per thimble with pulses 0 (its servos released)."""
+    port = _free_port()
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(rig_toml(port, tmp_path))
+    svc = spawn(cfg, tmp_path / "rig.log")
+    hosts: list[Host] = []
+    try:
+        h1 = host_for(f"tcp/127.0.0.1:{port}", 11)
+        hosts.append(h1)
+        h2 = host_for("", 12, session=h1.session)
+        hosts.append(h2)
+        wait_states(hosts, svc)
+        with h1.hold(d=0.002), h2.hold(d=0.002):
+            for h in hosts:
+                h.wait_for(lambda s: s.mode == Mode.ACTIVE, timeout=10.0)
+            rc = svc.stop()
+        time.sleep(0.3)  # the last States are in flight
+        lasts = [h.latest() for h in hosts]
+    finally:
+        for h in hosts:
+            h.link.close()
+        svc.stop()
+    assert rc == 0, svc.log()
+    for h, last in zip(hosts, lasts, strict=True):
+        shutdown = [s for _, s in h.snapshot() if s.reason == ModeReason.SHUTDOWN]
+        assert shutdown, [s.reason.name for _, s in h.snapshot()[-5:]]
+        assert last is not None and last.pulses_us == (0.0, 0.0, 0.0), last
+        assert last.mode == Mode.SAFE and last.reason == ModeReason.SHUTDOWN
+
+
+#: the flooding peer: its own process (so the test's GIL is not its), `rate` frames per second
+#: on one key for `seconds`, then the count on stdout; frames of several kinds (see the test)
+FLOOD = r"""
+import struct, sys, time, zenoh
+from pi_thimble.zenoh_config import make_config
+ep, prefix, dev, kind, rate, seconds = sys.argv[1:7]
+dev, rate, seconds = int(dev), float(rate), float(seconds)
+s = zenoh.open(make_config(mode="peer", connect=[ep]))
+key = f"{prefix}/thimble/{dev}"
+epoch = [0]
+def on_state(sample):
+    b = sample.payload.to_bytes()
+    if len(b) == 126:
+        epoch[0] = struct.unpack_from("<I", b, 122)[0]
+sub = s.declare_subscriber(f"{key}/state", on_state)
+while not epoch[0]:
+    time.sleep(0.01)
+pub = s.declare_publisher(f"{key}/cmd")
+HDR, CMD = struct.Struct("<2sBBH"), struct.Struct("<HBBIdfffffI")
+def cmd(seq, t, ep_):
+    return HDR.pack(b"PT", 2, 1, 40) + CMD.pack(dev, 0, 0, seq % 2**32, t, 0.1, 0.0, 0.003,
+                                                 0.5, 0.0, ep_)
+kinds = {
+    "rejected": lambda k, t: (cmd(k, t - 1500.0, epoch[0] ^ 1) if k % 3 == 0 else
+                              b"PT\x02\x01" + bytes(40) if k % 3 == 1 else
+                              cmd(k, t - 30.0, epoch[0])),
+    "valid": lambda k, t: cmd(1_000_000 + k * 7919, t, epoch[0]),
+}
+make = kinds[kind]
+n = 0
+t0 = time.monotonic()
+while True:
+    now = time.monotonic()
+    if now - t0 >= seconds:
+        break
+    due = int((now - t0) * rate)
+    while n < due:
+        pub.put(make(n, time.monotonic()))
+        n += 1
+    time.sleep(0.0005)
+print(n, flush=True)
+s.close()
+"""
+
+
+@pytest.mark.realtime
+@pytest.mark.parametrize("kind", ["rejected", "valid"])
+def test_a_flood_on_one_thimble_leaves_the_other_alone(tmp_path: Path, kind: str,
+                                                       record_property: Any) -> None:
+    """5,000 frames/s on thimble 11's command key for 3 s, from another process: frames the
+    device refuses (another epoch, garbage, stale) or commands it must take (fresh series
+    with the epoch, as any peer on plain TCP can send). Thimble 12's States, by the device's
+    own timestamps: their rate within ±2 % of 100 Hz and no gap over 15 ms."""
+    port = _free_port()
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(rig_toml(port, tmp_path))
+    svc = spawn(cfg, tmp_path / "rig.log")
+    hosts: list[Host] = []
+    flood: subprocess.Popen[str] | None = None
+    try:
+        h1 = host_for(f"tcp/127.0.0.1:{port}", 11)
+        hosts.append(h1)
+        h2 = host_for("", 12, session=h1.session)
+        hosts.append(h2)
+        wait_states(hosts, svc)
+        with h2.hold(d=0.002):
+            h2.wait_for(lambda s: s.mode == Mode.ACTIVE, timeout=10.0)
+            flood = subprocess.Popen(
+                [sys.executable, "-c", FLOOD, f"tcp/127.0.0.1:{port}", PREFIX, "11", kind,
+                 "5000", "3.0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            # the flood has begun when thimble 11 counts its frames (or applies them)
+            t_wait = time.monotonic()
+            h1.wait_for(lambda s: sum(s.rejected) > 100 or s.mode == Mode.ACTIVE,
+                        timeout=20.0, since=t_wait)
+            t0 = time.monotonic()
+            time.sleep(2.0)
+            t1 = time.monotonic()
+            out, err = flood.communicate(timeout=30.0)
+        sent = int(out.split()[-1]) if out.split() else 0
+    finally:
+        if flood is not None and flood.poll() is None:
+            flood.kill()
+            flood.wait(5.0)
+        for h in hosts:
+            h.link.close()
+        rc = svc.stop()
+    sts = [s for t, s in h2.snapshot() if t0 <= t <= t1]
+    ts = [s.t_device for s in sts]
+    gaps = [b - a for a, b in zip(ts, ts[1:], strict=False)]
+    rate = (len(ts) - 1) / (ts[-1] - ts[0])
+    s11 = [s for t, s in h1.snapshot() if t0 <= t <= t1]
+    figures = {"kind": kind, "flood_sent": sent, "flood_rate_hz": round(sent / 3.0),
+               "neighbour_states": len(sts), "neighbour_rate_hz": round(rate, 2),
+               "neighbour_max_gap_ms": round(1000 * max(gaps), 2),
+               "neighbour_not_active": sum(s.mode != Mode.ACTIVE for s in sts),
+               "flooded_rejected": {r.name: s11[-1].rejected[r] - s11[0].rejected[r]
+                                    for r in Reject if s11[-1].rejected[r] != s11[0].rejected[r]},
+               "overruns": sts[-1].overruns - sts[0].overruns}
+    print("flood on a neighbour:", figures)
+    record_property("flood", figures)
+    assert rc == 0, svc.log()
+    assert sent >= 0.9 * 5000 * 3.0, (figures, err[-2000:])
+    assert abs(rate - 100.0) <= 2.0, figures  # ±2 %
+    assert max(gaps) <= 0.015, figures
+    assert figures["neighbour_not_active"] == 0, figures
