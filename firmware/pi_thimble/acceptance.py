@@ -239,7 +239,7 @@ def check(cmd: Command, t_rx: float, device_id: int, state: AcceptState, *,
         # judged against the series that can be the host's: the longest one (of equal ones
         # the older), and every other that is neither a lone command nor far ahead of the
         # longest one's clock
-        longest = max(known, key=lambda k: (k.count, -k.t_rx))
+        longest = _longest(known)
         live = [k for k in known
                 if k is longest or not _discountable(k, longest, drift_rate)]
         # a command that continues a series goes into it, the longest first: no other
@@ -261,7 +261,7 @@ def check(cmd: Command, t_rx: float, device_id: int, state: AcceptState, *,
                     return v  # type: ignore[return-value]
             else:  # later than every live series: it may continue a passed-over one
                 for k in known:
-                    if k in live:
+                    if any(k is x for x in live):
                         continue
                     v = _fit(cmd, t_rx, k, drift_rate)
                     if v == _FITS:
@@ -301,6 +301,16 @@ def _accept(cmd: Command, t_rx: float, sample: float, into: Series | None,
                     in_control=in_control)
 
 
+def _longest(known: tuple[Series, ...]) -> Series:
+    """The series in control: the one that accepted the most commands, of equal ones the
+    older (the least recent t_rx)."""
+    best = known[0]
+    for k in known[1:]:
+        if k.count > best.count or (k.count == best.count and k.t_rx < best.t_rx):
+            best = k
+    return best
+
+
 def _ahead(s: Series, longest: Series, drift_rate: float) -> bool:
     """Whether series ``s``'s last t_host is more than AHEAD_S ahead of the clock estimate
     of ``longest`` (then it cannot be that sender's)."""
@@ -321,7 +331,7 @@ def _evict(known: tuple[Series, ...], drift_rate: float) -> tuple[Series, ...]:
     series in control is never forgotten to make room)."""
     if len(known) <= OTHERS:
         return known
-    longest = max(known, key=lambda k: (k.count, -k.t_rx))
+    longest = _longest(known)
     singles = [k for k in known if k.count == 1 and k is not longest]
     pool = [k for k in singles if _ahead(k, longest, drift_rate)] or singles or [
         k for k in known if k is not longest]

@@ -95,6 +95,16 @@ MAX_JITTER_SAMPLES = 1 << 20
 #: 50 µs late by default (SCHED_FIFO threads have none); prctl(PR_SET_TIMERSLACK) needs no root
 TIMER_SLACK_NS = 1
 _PR_SET_TIMERSLACK = 29
+#: the interpreter's thread switch interval in a device service [s]: a thread that waits for
+#: the GIL forces a switch after this long (CPython's default is 5 ms). The loop thread takes
+#: the GIL back after every State it publishes (Zenoh releases it); with a receive thread busy
+#: with a flood of frames, each such wait could last the whole interval, several per period.
+SWITCH_INTERVAL_S = 0.0005
+#: the shortest time between two commands driven to the servos [s]: a command accepted sooner
+#: after the last driven one waits (the newest of such replacing the one before) until this
+#: has passed, or the next period, whichever comes first. A host at up to 1 kHz is never held
+#: up; a flood of valid frames costs at most 1000 drives per second, not one per frame.
+MIN_DRIVE_S = 0.001
 _FSR_INVALID = int(FsrStatus.INVALID)
 _FSR_OPEN = int(FsrStatus.OPEN)
 #: every combination of the State's condition bits, indexed by
@@ -112,6 +122,17 @@ def new_epoch(previous: int = 0) -> int:
         e = secrets.randbits(32)
         if e and e != previous:
             return e
+
+
+@dataclass(frozen=True)
+class _Pending:
+    """An accepted command waiting for its drive (:data:`MIN_DRIVE_S`); ``n`` its number in
+    the order of acceptance."""
+
+    n: int
+    cmd: Command
+    t_rx: float
+    in_control: bool
 
 
 @dataclass(frozen=True)
@@ -195,6 +216,13 @@ class DeviceService:
         self._ctl: _Held | None = None
         self._cmd_deadline = -math.inf  #: hold of the command in force [s]
         self.fallbacks = 0  #: times the device went back to the controlling series' command
+        self._accepted_n = 0  #: commands accepted so far (under the acceptance lock)
+        self._driven_n = 0  #: the acceptance number of the last command driven (loop's lock)
+        self._t_driven = -math.inf  #: when it was driven [s]
+        #: the newest accepted command not driven yet (set by a receive thread without the
+        #: loop's lock: one attribute store; taken by whoever holds the loop's lock)
+        self._pending: _Pending | None = None
+        self.coalesced = 0  #: accepted commands replaced by a newer one before their drive
         self._rejected = [0] * N_REJECT
         self._seq = 0
         self._periods = 0
@@ -262,10 +290,43 @@ class DeviceService:
             r = self._accept_command(msg, t_rx)
             if r is None:
                 return
+            self._accepted_n += 1
+            item = _Pending(self._accepted_n, msg, t_rx, r.in_control)
+            old = self._pending
+            if old is not None and old.n > self._driven_n:  # replaced before its drive
+                self.coalesced += 1
+            self._pending = item
+            if t_rx - self._t_driven < MIN_DRIVE_S:  # driven < 1 ms ago: the loop drives it
+                return
             with self._lock:
                 if self.probe is not None:
                     self.probe.command_locked()
-                self._apply(msg, t_rx, self.clock(), in_control=r.in_control)
+                self._drive_command(item, self.clock())
+
+    def _drive_command(self, item: _Pending, now: float) -> None:
+        """Drive an accepted command (the caller holds the loop's lock), unless a command
+        accepted after it was driven already."""
+        if item.n <= self._driven_n:
+            return
+        self._driven_n = item.n
+        self._t_driven = now
+        self._apply(item.cmd, item.t_rx, now, in_control=item.in_control)
+
+    def _drive_pending(self, now: float) -> None:
+        """The loop's part of :data:`MIN_DRIVE_S`: drive the command left waiting."""
+        item = self._pending
+        if item is not None and item.n > self._driven_n:
+            self._drive_command(item, now)
+
+    def next_event(self) -> float | None:
+        """The next time [s] the loop must wake besides its period: the safety machine's next
+        event, or the drive of a command left waiting."""
+        ev = self.safety.next_event()
+        item = self._pending
+        if item is not None and item.n > self._driven_n:
+            due = self._t_driven + MIN_DRIVE_S
+            return due if ev is None else min(ev, due)
+        return ev
 
     def info(self) -> Info:
         """This device's Info (answers InfoRequest; safe to call from any thread)."""
@@ -294,7 +355,9 @@ class DeviceService:
         return self._stop.is_set()
 
     def stats(self) -> LoopStats:
-        return LoopStats(self._periods, self._overruns, self._applied_cmds,
+        # a command replaced by a newer one within MIN_DRIVE_S counts as applied: it was
+        # accepted and in force, for no time
+        return LoopStats(self._periods, self._overruns, self._applied_cmds + self.coalesced,
                          tuple(self._rejected), self.safety.watchdog_trips,
                          self.safety.fault_count)
 
@@ -306,6 +369,7 @@ class DeviceService:
         """
         self._set_realtime()
         _set_timer_slack()
+        set_switch_interval()
         # Everything allocated so far (modules, drivers, sessions) lives for the whole run:
         # keep it out of the cyclic collector so a full collection never stalls a period.
         gc.collect()
@@ -321,7 +385,7 @@ class DeviceService:
             if now >= t_end:
                 break
             if now < t_next:
-                ev = self.safety.next_event()
+                ev = self.next_event()
                 wake_at = t_next if ev is None or ev <= now else min(t_next, ev)
                 self._wake.wait(max(0.0, wake_at - now))
                 self._wake.clear()
@@ -360,6 +424,7 @@ class DeviceService:
     def _tick(self, now: float) -> None:
         self._periods += 1
         self._renew_epoch_if_idle(now)
+        self._drive_pending(now)
         self._fall_back(now)
         self._read_force(now)
         if self.safety.retry_due(now):
@@ -589,6 +654,7 @@ class DeviceService:
     # ------------------------------------------------------------------ safety and drive
 
     def _update_safety(self, now: float, publish_change: bool = True) -> None:
+        self._drive_pending(now)
         self._fall_back(now)
         prev = (self._out.mode, self._out.reason)
         self._drive(now)
@@ -724,6 +790,13 @@ class DeviceService:
             self._pulses = (0.0, 0.0, 0.0)
             self._publish(self.clock())
         log.info("servos released")
+
+
+def set_switch_interval() -> None:
+    """Shorten the interpreter's thread switch interval to :data:`SWITCH_INTERVAL_S` (a
+    service's loop thread waits at most that long for the GIL after a blocking call)."""
+    if sys.getswitchinterval() > SWITCH_INTERVAL_S:
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
 
 
 def _set_timer_slack() -> None:

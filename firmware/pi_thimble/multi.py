@@ -33,7 +33,12 @@ from typing import Any
 
 from pi_thimble import __version__
 from pi_thimble.config import Config, ZenohLinkConfig
-from pi_thimble.device import MAX_JITTER_SAMPLES, DeviceService, _set_timer_slack
+from pi_thimble.device import (
+    MAX_JITTER_SAMPLES,
+    DeviceService,
+    _set_timer_slack,
+    set_switch_interval,
+)
 from pi_thimble.errors import ThimbleError
 from pi_thimble.hardware import Buses, Hardware, _make_adc, close_all, open_pi_buses
 from pi_thimble.rig import Rig
@@ -184,6 +189,7 @@ class MultiService:
         """Run every thimble's periods until request_stop() (or ``duration`` [s])."""
         self.services[0]._set_realtime()
         _set_timer_slack()
+        set_switch_interval()
         gc.collect()
         gc.freeze()
         clock = self.clock
@@ -202,7 +208,7 @@ class MultiService:
             if now < t_next:
                 wake_at = t_next
                 for s in svcs:
-                    ev = s.safety.next_event()
+                    ev = s.next_event()
                     if ev is not None and now < ev < wake_at:
                         wake_at = ev
                 self._wake.wait(max(0.0, wake_at - now))
