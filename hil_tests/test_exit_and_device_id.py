@@ -71,7 +71,7 @@ def test_device_id_flag_and_the_release_state(tmp_path: Path) -> None:
             assert time.monotonic() < deadline, log_path.read_text()
             seq += 1
             host.send(Command(device_id=9, seq=seq, t_host=time.monotonic(), alpha=0.05,
-                              beta=0.0, d=0.002, ttl=1.0))
+                              beta=0.0, d=0.002, ttl=1.0, epoch=host.epoch))
             time.sleep(0.01)
         with lock:
             n_before = len(states[9])

@@ -38,13 +38,17 @@ from pi_thimble.protocol import (
 pytestmark = pytest.mark.timeout(120)
 
 LEGIT = dict(alpha=0.05, beta=0.0, d=0.002)
+#: the device epoch, read from its States (the hostile frames echo it: only their fault is
+#: what rejects them)
+EPOCH = [0]
 
 
 def _frame(dev: int, seq: int, *, t_host: float | None = None, alpha: float = 0.0,
            d: float = 0.001, ttl: float = 1.0, force: float = 0.0, magic: bytes = MAGIC,
-           version: int = PROTOCOL_VERSION, mtype: int = MsgType.COMMAND) -> bytes:
+           version: int = PROTOCOL_VERSION, mtype: int = MsgType.COMMAND,
+           epoch: int | None = None) -> bytes:
     body = COMMAND_LAYOUT.pack(dev, 0, 0, seq, time.monotonic() if t_host is None else t_host,
-                               alpha, 0.0, d, ttl, force)
+                               alpha, 0.0, d, ttl, force, EPOCH[0] if epoch is None else epoch)
     return HEADER.pack(magic, version, mtype, len(body)) + body
 
 
@@ -97,7 +101,7 @@ def test_hostile_peer_rejected_counted_limits_kept(service_factory, free_port_fa
         while not stop.is_set():
             seq[0] += 1
             host.send(Command(device_id=dev, seq=seq[0], t_host=time.monotonic(), ttl=0.5,
-                              **LEGIT))
+                              epoch=host.epoch, **LEGIT))
             t_next += 0.01
             stop.wait(max(0.0, t_next - time.monotonic()))
 
@@ -124,6 +128,7 @@ def test_hostile_peer_rejected_counted_limits_kept(service_factory, free_port_fa
         time.sleep(0.3)
         before = latest()
         assert before is not None
+        EPOCH[0] = before.epoch
         t_attack = time.monotonic()
         sent = {r: 0 for r in Reject}
         frames: list[tuple[Reject, bytes]] = []
@@ -142,6 +147,7 @@ def test_hostile_peer_rejected_counted_limits_kept(service_factory, free_port_fa
                 (Reject.OUT_OF_RANGE, _frame(dev, s0 + k, ttl=20.0)),
                 (Reject.WRONG_DEVICE, _frame((dev + 1) & 0xFFFF, s0 + k)),
                 (Reject.STALE, _frame(dev, s0 + k, t_host=time.monotonic() - 30.0)),
+                (Reject.WRONG_EPOCH, _frame(dev, s0 + k, epoch=EPOCH[0] ^ 0x5A5A5A5A)),
             ]
         st_msg = encode(dataclasses.replace(before, seq=before.seq + 1))
         frames += [(Reject.BAD_TYPE, st_msg)] * 3  # a State on the command key
@@ -174,7 +180,8 @@ def test_hostile_peer_rejected_counted_limits_kept(service_factory, free_port_fa
             window = [s for t, s in states if t >= t_attack]
         # -- take-over with valid but excessive values: clamped, never beyond the limits
         hijack = [Command(device_id=dev, seq=seq[0] + 500_000 + k, t_host=time.monotonic(),
-                          alpha=0.9, beta=-0.9, d=0.03, ttl=0.5) for k in range(30)]
+                          alpha=0.9, beta=-0.9, d=0.03, ttl=0.5, epoch=EPOCH[0])
+                  for k in range(30)]
         t_hijack = time.monotonic()
         for c in hijack:
             pub.put(encode(dataclasses.replace(c, t_host=time.monotonic())))
@@ -191,12 +198,17 @@ def test_hostile_peer_rejected_counted_limits_kept(service_factory, free_port_fa
         chip = watch.stop() if watch is not None else {}
         host.close()
         bad.close()
-    figures = {"sent": want, "replays": n_replay, "rejected": {k: v for k, v in dd.items() if v},
+    epochs = sorted({s.epoch for s in window})
+    figures = {"sent": want, "replays": n_replay, "epochs": len(epochs),
+               "rejected": {k: v for k, v in dd.items() if v},
                "states_in_attack": len(window),
                "hijack_max_alpha": max(abs(s.alpha) for s in hij),
                "hijack_max_d": max(s.d for s in hij)}
     print("hostile peer:", figures)
     record_property("hostile_peer", figures)
+    # one epoch throughout: a stall of this busy machine's sender longer than resync_s (1 s)
+    # would renew it (and turn the replays into WRONG_EPOCH): then the counts are not exact
+    assert len(epochs) == 1, figures
     # every hostile frame rejected and counted under its reason, exactly as many as sent
     for k, v in want.items():
         if k != "STALE":

@@ -26,8 +26,9 @@ from pi_thimble.protocol import Mode, Reject, State
 
 pytestmark = pytest.mark.timeout(180)
 
-HDR = struct.Struct("<2sBBH")  # magic "PT", version 1, type, payload length
-CMD = struct.Struct("<HBBIdfffff")  # device_id, mode, reserved, seq, t_host, α, β, d, ttl, F
+HDR = struct.Struct("<2sBBH")  # magic "PT", version 2, type, payload length
+#: device_id, mode, reserved, seq, t_host, α, β, d, ttl, F, epoch (the device's, from a State)
+CMD = struct.Struct("<HBBIdfffffI")
 HOST_POSE = dict(alpha=0.05, beta=0.0, d=0.002)
 #: the service's watchdog [s]: a stall of this busy machine shorter than it never trips it
 #: (the lock-out these tests look for lasted 1 s, resync_s, with the previous rule); when the
@@ -35,11 +36,15 @@ HOST_POSE = dict(alpha=0.05, beta=0.0, d=0.002)
 WATCHDOG_S = 0.25
 
 
+#: the device epoch the stranger read from the thimble's States (set by the fixture)
+EPOCH = [0]
+
+
 def stranger_command(dev: int, seq: int, *, t_host: float | None = None, d: float = 0.004,
                      alpha: float = -0.2, ttl: float = 0.5) -> bytes:
     body = CMD.pack(dev, 0, 0, seq % (1 << 32), time.monotonic() if t_host is None else t_host,
-                    alpha, 0.0, d, ttl, 0.0)
-    return HDR.pack(b"PT", 1, 1, len(body)) + body
+                    alpha, 0.0, d, ttl, 0.0, EPOCH[0])
+    return HDR.pack(b"PT", 2, 1, len(body)) + body
 
 
 class Steady:
@@ -107,6 +112,7 @@ def rig(service_factory: Any, host_factory: Any) -> Any:
 
     svc = service_factory(watchdog_s=WATCHDOG_S)
     host = host_factory(svc)
+    EPOCH[0] = host.latest().epoch  # what every State carries (a peer reads it the same way)
     peer = zenoh.open(make_config(mode="peer", connect=[svc.endpoint]))
     try:
         yield svc, host, peer

@@ -181,7 +181,7 @@ def query_attack(conf: Any, n: int = 30, payload: str = "command") -> dict[str, 
             if payload == "command":
                 body = command_bytes(5000 + k, 0.3, 0.005)
             else:  # InfoRequest packed by hand from docs/protocol.md
-                body = struct.pack("<2sBBHHHI", b"PT", 1, 3, 8, DEVICE_ID, 0, k + 1)
+                body = struct.pack("<2sBBHHHI", b"PT", 2, 3, 8, DEVICE_ID, 0, k + 1)
             for r in s.get(key, payload=body, timeout=0.2):
                 got["info" if r.ok is not None else "error"] += 1
         return got
@@ -263,7 +263,8 @@ def test_only_the_authorised_host_gets_commands_to_the_servos(device: Device, pk
         while time.monotonic() < deadline and not moved:
             n_host += 1
             host.send(Command(device_id=DEVICE_ID, seq=n_host, t_host=time.monotonic(),
-                              alpha=0.1, beta=0.0, d=0.002, ttl=1.0, mode=CommandMode.POSE))
+                              alpha=0.1, beta=0.0, d=0.002, ttl=1.0, mode=CommandMode.POSE,
+                              epoch=host.epoch))
             time.sleep(0.01)
             if n_host % 20 == 0:
                 moved = device.pulses() != rest and any(s.mode == Mode.ACTIVE for s in states)
@@ -350,7 +351,8 @@ def _command_until_moved(host: Any, device: Device, rest: list[float], states: l
     while time.monotonic() < deadline:
         n += 1
         host.send(Command(device_id=DEVICE_ID, seq=n, t_host=time.monotonic(), alpha=0.1,
-                          beta=0.0, d=0.002, ttl=1.0, mode=CommandMode.POSE))
+                          beta=0.0, d=0.002, ttl=1.0, mode=CommandMode.POSE,
+                          epoch=host.epoch))
         time.sleep(0.01)
         if n % 20 == 0 and device.pulses() != rest and any(s.mode == Mode.ACTIVE
                                                             for s in states):
