@@ -17,7 +17,8 @@ from typing import Any
 
 HDR = struct.Struct("<2sBBH")  # magic "PT", version, type, payload length
 VERSION = 2
-COMMAND = struct.Struct("<HBBIdfffffI")  # 40 bytes: id, mode, 0, seq, t_host, α, β, d, ttl, F, epoch
+#: 40 bytes: id, mode, 0, seq, t_host, α, β, d, ttl, F, epoch
+COMMAND = struct.Struct("<HBBIdfffffI")
 STATE = struct.Struct("<HBBIdfifff3fHH12IIIffI")  # 120 bytes
 INFO_REQUEST = struct.Struct("<HHI")  # 8 bytes: id, 0, seq
 INFO = struct.Struct("<HBB16s16sIff5f5fI")  # 92 bytes

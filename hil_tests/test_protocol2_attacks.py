@@ -424,7 +424,7 @@ def test_a_version_1_thimble_is_refused_by_the_host(transport: str, tmp_path: Pa
     from pi_thimble.links.zenoh_link import ZenohLink
     from pi_thimble.zenoh_config import make_config
 
-    from host.bridge.client import ThimbleClient, VersionMismatch
+    from host.bridge.client import ThimbleClient, VersionMismatchError
 
     dev = 9
     port = C._free_port()
@@ -464,9 +464,9 @@ def test_a_version_1_thimble_is_refused_by_the_host(transport: str, tmp_path: Pa
             while client.version_problem() is None:  # connected: its States arrive
                 assert time.monotonic() < deadline, "no frame of the old thimble arrived"
                 time.sleep(0.02)
-            with pytest.raises(VersionMismatch) as e1:
+            with pytest.raises(VersionMismatchError) as e1:
                 client.command(**HOST_POSE)
-            with pytest.raises(VersionMismatch):
+            with pytest.raises(VersionMismatchError):
                 client.check_version(2.0)
             counts = client.link.stats.rejected_by_name()
         r = subprocess.run([sys.executable, "-m", "host.controller.cli", "devices", "--seconds",

@@ -16,7 +16,7 @@ Freshness and versions (docs/protocol.md): every command echoes the device epoch
 State received (or of the last Info), so a device that restarted or drew a new epoch after an
 idle spell is followed with no step of the operator's; a thimble whose frames speak another
 protocol version (counted BAD_VERSION by the link) is never commanded: :meth:`command` and
-:meth:`check_version` raise :class:`VersionMismatch` with one line naming both versions and
+:meth:`check_version` raise :class:`VersionMismatchError` with one line naming both versions and
 the fix.
 """
 
@@ -41,7 +41,7 @@ SEQ_MOD = 1 << 32  #: sequence numbers are u32 and wrap
 RESTART_JUMP = 1 << 16
 
 
-class VersionMismatch(RunError):
+class VersionMismatchError(RunError):
     """The thimble speaks another protocol version: it is not commanded (exit 1). The
     message names both versions and the fix."""
 
@@ -287,7 +287,7 @@ class ThimbleClient:
 
     def check_version(self, timeout: float = 1.0) -> Info | None:
         """Ask the thimble's Info and compare its protocol version with this host's: the
-        Info (None: no answer within ``timeout`` [s]); :class:`VersionMismatch` for a thimble
+        Info (None: no answer within ``timeout`` [s]); :class:`VersionMismatchError` for a thimble
         of another version."""
         return self.info(timeout)
 
@@ -297,7 +297,7 @@ class ThimbleClient:
             raise LinkError(f"thimble client {self.device_id}: command on a closed client")
         problem = self.version_problem()
         if problem is not None:
-            raise VersionMismatch(problem)
+            raise VersionMismatchError(problem)
         cmd = Command(
             device_id=self.device_id, seq=self._next_seq(), t_host=self._clock(),
             alpha=float(alpha), beta=float(beta), d=float(d),
@@ -315,17 +315,17 @@ class ThimbleClient:
         Zenoh links ask the device's info queryable; serial and CAN links send an
         ``InfoRequest`` that the device answers with an ``Info`` message. A thimble of another
         protocol version (its reply, or any frame it sent, speaks that version; an Info of this
-        version with another ``protocol_version``) raises :class:`VersionMismatch`.
+        version with another ``protocol_version``) raises :class:`VersionMismatchError`.
         """
         from pi_thimble.protocol import PROTOCOL_VERSION, version_mismatch_text
 
         info = self.link.request_info(timeout)
         problem = self.version_problem()
         if problem is not None:
-            raise VersionMismatch(problem)
+            raise VersionMismatchError(problem)
         if info is not None:
             if int(info.protocol_version) != PROTOCOL_VERSION:
-                raise VersionMismatch(version_mismatch_text(f"thimble {self.device_id}",
+                raise VersionMismatchError(version_mismatch_text(f"thimble {self.device_id}",
                                                             int(info.protocol_version)))
             self._info_epoch = int(info.epoch)
         return info

@@ -69,7 +69,7 @@ def open_clients(session: Any, specs: list[ThimbleSpec], prefix: str = "pt",
     """One ThimbleClient per spec over a shared Zenoh session; waits for every first state."""
     from pi_thimble.links.zenoh_link import ZenohLink
 
-    from host.bridge.client import ThimbleClient, VersionMismatch
+    from host.bridge.client import ThimbleClient, VersionMismatchError
 
     clients: dict[str, Any] = {}
     try:
@@ -80,7 +80,7 @@ def open_clients(session: Any, specs: list[ThimbleSpec], prefix: str = "pt",
             for c in clients.values():  # a thimble of another protocol version: refused
                 problem = c.version_problem()
                 if problem is not None:
-                    raise VersionMismatch(problem)
+                    raise VersionMismatchError(problem)
             return all(c.state() is not None for c in clients.values())
 
         if not wait_for(ready, timeout):

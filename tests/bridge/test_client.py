@@ -190,7 +190,7 @@ def test_a_thimble_of_protocol_1_is_refused_by_name(null_modem, wait_until) -> N
     from pi_thimble.framing import frame
     from pi_thimble.protocol import Reject
 
-    from host.bridge.client import VersionMismatch
+    from host.bridge.client import VersionMismatchError
 
     v1_state = struct.pack("<2sBBH", b"PT", 1, 2, 112) + struct.pack("<H", 7) + bytes(110)
     fd = os.open(null_modem.path_a, os.O_RDWR | os.O_NOCTTY)
@@ -203,12 +203,12 @@ def test_a_thimble_of_protocol_1_is_refused_by_name(null_modem, wait_until) -> N
             assert wait_until(heard, 5.0)
             counts = client.link.stats.rejected
             assert counts[Reject.BAD_VERSION] >= 1 and counts[Reject.BAD_LENGTH] == 0
-            with pytest.raises(VersionMismatch) as ei:
+            with pytest.raises(VersionMismatchError) as ei:
                 client.command(0.0, 0.0, 0.001)
             text = str(ei.value)
             assert "protocol version 1" in text and "this host speaks 2" in text
             assert "thimble-host deploy" in text and "\n" not in text
-            with pytest.raises(VersionMismatch):
+            with pytest.raises(VersionMismatchError):
                 client.check_version(0.2)
             assert client.stats().commands_sent == 0
     finally:
