@@ -137,7 +137,7 @@ class _HostSide:
     pong subscriber; receive callbacks append to arrays (no locks on the hot path: one
     callback thread per entity appends, the main thread reads after the run)."""
 
-    def __init__(self, endpoint: str, prefix: str, device_id: int) -> None:
+    def __init__(self, endpoint: str, prefix: str, device_id: int, conf: Any = None) -> None:
         import zenoh
         from pi_thimble.latency import PONG, bench_key
         from pi_thimble.links.zenoh_link import ZenohLink
@@ -147,7 +147,8 @@ class _HostSide:
         self._state_cls = State
         self._pong = PONG
         self.clock = time.monotonic
-        self.session = zenoh.open(make_config(mode="peer", connect=[endpoint]))
+        self.session = zenoh.open(conf if conf is not None else
+                                  make_config(mode="peer", connect=[endpoint]))
         self.recording = False
         self.st_seq, self.st_t = array("q"), array("d")
         self.pong_seq, self.pong_t, self.pong_dev = array("q"), array("d"), array("d")
@@ -261,23 +262,26 @@ def _send_loop(hs: _HostSide, seconds: float, rate_hz: float, k0: int, seq0: int
 
 
 def run_latency(seconds: float = 10.0, rate_hz: float = 100.0, *, connect: str | None = None,
-                hardware: str = "emulated", config: str | None = None,
+                zenoh_conf: Any = None, hardware: str = "emulated", config: str | None = None,
                 prefix: str = DEFAULT_PREFIX, device_id: int = 1, warmup_s: float = 1.5,
                 start_timeout_s: float = 30.0, realtime: int = 0) -> dict[str, Any]:
     """Run the benchmark once; return the figures (see the module docstring).
 
     connect: a device already running ``python -m pi_thimble.latency`` elsewhere (its clock
     is then estimated); None starts one over the emulator on a free loopback port.
+    zenoh_conf: the host's session config for ``connect`` (the tools' Zenoh and TLS flags);
+    None: peer mode, ``connect`` only.
     realtime: SCHED_FIFO priority (1..90) for both processes, every thread (0: normal
     scheduling). The host side is set in a helper thread that owns the host's Zenoh
     session, so the caller's own scheduling is left as it was.
     """
     if realtime:
         return _in_realtime_thread(realtime, seconds, rate_hz, connect=connect,
-                                   hardware=hardware, config=config, prefix=prefix,
+                                   zenoh_conf=zenoh_conf, hardware=hardware, config=config, prefix=prefix,
                                    device_id=device_id, warmup_s=warmup_s,
                                    start_timeout_s=start_timeout_s)
-    return _run_latency(seconds, rate_hz, connect=connect, hardware=hardware, config=config,
+    return _run_latency(seconds, rate_hz, connect=connect, zenoh_conf=zenoh_conf,
+                        hardware=hardware, config=config,
                         prefix=prefix, device_id=device_id, warmup_s=warmup_s,
                         start_timeout_s=start_timeout_s, realtime=0, sched="SCHED_OTHER")
 
@@ -304,7 +308,8 @@ def _in_realtime_thread(prio: int, *args: Any, **kw: Any) -> dict[str, Any]:
     return out[0]
 
 
-def _run_latency(seconds: float, rate_hz: float, *, connect: str | None, hardware: str,
+def _run_latency(seconds: float, rate_hz: float, *, connect: str | None, zenoh_conf: Any,
+                 hardware: str,
                  config: str | None, prefix: str, device_id: int, warmup_s: float,
                  start_timeout_s: float, realtime: int, sched: str) -> dict[str, Any]:
     from pi_thimble.latency import decode_samples
@@ -323,7 +328,7 @@ def _run_latency(seconds: float, rate_hz: float, *, connect: str | None, hardwar
             proc = start_device(endpoint, rate_hz, prefix, hardware, config, realtime)
         else:
             endpoint = connect
-        hs = _HostSide(endpoint, prefix, device_id)
+        hs = _HostSide(endpoint, prefix, device_id, zenoh_conf if connect else None)
         deadline = time.monotonic() + start_timeout_s
         k, seq = 0, int(time.time() * 1000) % (1 << 31)
         while not (hs.any_state.is_set() and hs.any_pong.is_set()):

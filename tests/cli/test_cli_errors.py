@@ -189,6 +189,10 @@ CASES: list[tuple[str, list[str], int, list[str]]] = [
     ("thimble-host", ["bench", "latency", "--realtime-priority", "99"], 2,
      ["--realtime-priority 99", "0..90"]),
     ("thimble-host", ["bench", "latency", "--repeat", "0"], 2, ["--repeat 0", ">= 1"]),
+    ("thimble-host", ["bench", "latency", "--tls-dir", "/nope"], 2,
+     ["--connect", "plain loopback"]),
+    ("thimble-host", ["bench", "latency", "--connect", "tcp/127.0.0.1:1", "--connect",
+                      "tcp/127.0.0.1:2"], 2, ["--connect", "one endpoint"]),
     ("thimble-host", ["bench", "latency", "--config", "/nope.toml"], 2,
      ["--config '/nope.toml'", "exists"]),
     # --- deploy (refused before any SSH)

@@ -61,16 +61,17 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                     "one running `python -m pi_thimble.latency` at --connect) and measure "
                     "state latency (FSR sample -> host), command latency (host send -> servo "
                     "chip write) and a raw Zenoh ping-pong between the same two processes. "
+                    "The Zenoh and TLS flags are those of every command: --connect ENDPOINT "
+                    "(one) is a device already running `python -m pi_thimble.latency --listen "
+                    "ENDPOINT` (its clock offset is then estimated), reached over plain TCP or, "
+                    "with --tls-dir, mutual TLS; without --connect the device runs here on a "
+                    "free loopback port. "
                     "Exit 0 when it ran (missed goals are printed; with --check exit 1), 1 when "
                     "it could not run, 2 for bad arguments.")
     lat.add_argument("--seconds", type=float, default=10.0,
                      help="measured time [s] (default 10; the max goal asks for 600)")
     lat.add_argument("--rate", type=float, default=100.0,
                      help="device loop rate and command rate [Hz] (default 100)")
-    lat.add_argument("--connect", default=None, metavar="ENDPOINT",
-                     help="a device already running `python -m pi_thimble.latency --listen "
-                          "ENDPOINT` (e.g. tcp/<pi>:7447); its clock offset is estimated. "
-                          "Default: start one over the emulator on a free loopback port")
     lat.add_argument("--hardware", choices=("emulated", "pi"), default="emulated",
                      help="backend of the device started here (default emulated)")
     lat.add_argument("--config", default=None, help="device config TOML for the device "
@@ -88,6 +89,12 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                      help="run N times; report the best run (smallest worse p99) and the "
                           "spread of every figure over the runs (default 1)")
     lat.add_argument("--json", action="store_true", help="print one JSON object")
+    # the Zenoh and TLS flags of every other command: --connect ENDPOINT is a device already
+    # running `python -m pi_thimble.latency --listen ENDPOINT` (its clock offset is estimated);
+    # without it the device runs here on a free loopback port (plain TCP)
+    from pi_thimble.zenoh_config import add_zenoh_arguments
+
+    add_zenoh_arguments(lat)
     lat.set_defaults(func=run_latency_cmd)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
     return p
@@ -274,6 +281,24 @@ def run_control(args: argparse.Namespace) -> int:
     return 0
 
 
+def _latency_zenoh(args: argparse.Namespace) -> tuple[str | None, Any]:
+    """The device endpoint (--connect: one) and the host's session config from the Zenoh
+    flags (None: the benchmark's own loopback session with its local device)."""
+    from pi_thimble.errors import ConfigError
+
+    from host.bridge.zenoh_args import uses_tls, zenoh_config
+
+    connect = args.connect or []
+    if len(connect) > 1:
+        raise ConfigError("--connect", connect, "one endpoint: the device under test")
+    if not connect:
+        if uses_tls(args) or args.listen or args.zenoh_config:
+            raise ConfigError("--connect", None, "an endpoint with --tls-*, --listen or "
+                              "--zenoh-config (the local device runs on plain loopback)")
+        return None, None
+    return connect[0], zenoh_config(args)
+
+
 def run_latency_cmd(args: argparse.Namespace) -> int:
     """`bench latency`: 0 when it ran (with --check: and met its goals), 1 when it could not
     run (or --check and a goal missed), 2 for bad arguments."""
@@ -300,13 +325,15 @@ def run_latency_cmd(args: argparse.Namespace) -> int:
         from host.controller.commands._common import input_file
 
         input_file("--config", args.config, "a device config TOML")
+    connect, zconf = _latency_zenoh(args)
     runs = []
     try:
         for k in range(args.repeat):
             label = "bench latency" + (f" run {k + 1}/{args.repeat}" if args.repeat > 1 else "")
             with ProgressTicker(label, args.seconds, enabled=not args.no_progress,
                                 every=5.0):
-                runs.append(run_latency(args.seconds, args.rate, connect=args.connect,
+                runs.append(run_latency(args.seconds, args.rate, connect=connect,
+                                        zenoh_conf=zconf,
                                         hardware=args.hardware, config=args.config,
                                         prefix=args.prefix, device_id=args.device_id,
                                         realtime=args.realtime))
