@@ -12,8 +12,10 @@ pi_thimble.bench --peer``, whose CPU is not counted):
    board.
 
 CPU figures are user + system time of the whole process over the window [% of one core]; for
-the service phases the emulator's physics (which a Pi does not run) is subtracted
-(``cpu_percent_service``). Printed: ``cpu_ratio_two_to_one`` (N thimbles against one; aim
+the service phases the emulator (the emulated chips behind the SPI and I2C transfers and the
+physics they sample, which a Pi does not run: it has the real chips) is subtracted
+(``cpu_percent_service``; ``cpu_percent_service_with_chips`` subtracts the physics alone, as
+this benchmark did before, and its ratios are printed too). Printed: ``cpu_ratio_two_to_one`` (N thimbles against one; aim
 ≤ 1.3), ``cpu_ratio_to_zenoh_floor`` (N thimbles against the N-link floor; aim ≤ 2),
 ``overruns`` (N-thimble phase) and each thimble's period jitter p99 [ms], with the absolute
 figures beside them.
@@ -141,11 +143,14 @@ def _service(n: int, seconds: float, rate_hz: float, realtime_priority: int) -> 
                 for s in multi.services:
                     s.jitter_s = array("d")
                 emus = [v.emulator for v in hw.views]
+                meter = hw.shared.meter
                 e0 = sum(e.physics_cpu_s for e in emus)
+                m0 = meter.cpu_s
                 c0, w0 = os.times(), time.monotonic()
                 multi.run(duration=seconds, shutdown=False)
                 w1, c1 = time.monotonic(), os.times()
                 e1 = sum(e.physics_cpu_s for e in emus)
+                m1 = meter.cpu_s
                 st = [s.stats() for s in multi.services]
                 jit = [[x * 1e3 for x in s.jitter_s] for s in multi.services]
             finally:
@@ -155,11 +160,14 @@ def _service(n: int, seconds: float, rate_hz: float, realtime_priority: int) -> 
     wall = w1 - w0
     cpu = (c1.user - c0.user) + (c1.system - c0.system)
     phys = e1 - e0
+    emu = max(m1 - m0, phys)  # the meter's calls contain the physics' samples
     return {
         "thimbles": n, "seconds": round(wall, 3),
         "cpu_percent": round(100.0 * cpu / wall, 2),
         "emulator_physics_cpu_percent": round(100.0 * phys / wall, 2),
-        "cpu_percent_service": round(100.0 * (cpu - phys) / wall, 2),
+        "emulator_cpu_percent": round(100.0 * emu / wall, 2),
+        "cpu_percent_service": round(100.0 * (cpu - emu) / wall, 2),
+        "cpu_percent_service_with_chips": round(100.0 * (cpu - phys) / wall, 2),
         "overruns": multi.overruns - over0,
         "period_jitter_ms_p50": [round(_percentile(j, 50), 4) for j in jit],
         "period_jitter_ms_p99": [round(_percentile(j, 99), 4) for j in jit],
@@ -191,5 +199,12 @@ def run_bench_multi(n: int = 2, seconds: float = 10.0, rate_hz: float = 100.0,
         "cpu_percent_service_one": one["cpu_percent_service"],
         "cpu_percent_service_two": many["cpu_percent_service"],
         "cpu_percent_zenoh_floor": floor["cpu_percent"],
+        # the same with only the physics subtracted (the emulated chips counted as service)
+        "with_chips": {
+            "cpu_ratio_two_to_one": ratio(many["cpu_percent_service_with_chips"],
+                                          one["cpu_percent_service_with_chips"]),
+            "cpu_ratio_to_zenoh_floor": ratio(many["cpu_percent_service_with_chips"],
+                                              floor["cpu_percent"]),
+        },
         "one": one, "two": many, "zenoh_floor": floor,
     }

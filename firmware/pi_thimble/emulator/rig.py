@@ -62,6 +62,15 @@ class SharedChips:
         except BaseException:
             self.close()
             raise
+        # what the emulated chips (and the physics they sample) cost this process: the
+        # benchmarks subtract it (a Pi runs the real chips instead)
+        from pi_thimble.emulator.cpu import CpuMeter
+
+        self.meter = CpuMeter()
+        if self.spi is not None:
+            self.spi.xfer = self.meter.wrap(self.spi.xfer)
+        self.i2c.write = self.meter.wrap(self.i2c.write)
+        self.i2c.read = self.meter.wrap(self.i2c.read)
 
     def register(self, channel: int, analog: Callable[[int], float]) -> None:
         """Wire one thimble's divider to ADC input ``channel``."""
