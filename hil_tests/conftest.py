@@ -323,7 +323,7 @@ class Commander:
 # ============================================================================ the suite
 #
 # Real processes only: device services (above), `thimble-host run` (the host, MuJoCo team),
-# `thimble-host router`, `python -m sim.faultlink`; an independent Zenoh observer in the test.
+# `thimble-host router`, `python -m host.ops.faultlink`; an independent Zenoh observer in the test.
 # THIMBLE_HIL=pi points the "thumb" at a real thimble on a Pi (THIMBLE_HIL_ENDPOINT,
 # THIMBLE_HIL_DEVICE, THIMBLE_HIL_PREFIX); see hil_tests/README.md.
 
@@ -568,8 +568,8 @@ class HostRun:
     def metrics(self) -> tuple[dict[str, Any], dict[str, list[tuple[float, Any]]]]:
         """The host's own (iv) metrics of its recording (object_dropped, place_error, ...)
         and the recording itself."""
-        from host.bridge.recording import read_recording
-        from host.controller import session_report
+        from host.experiments import session_report
+        from host.recording.recorder import read_recording
 
         assert self.record is not None and self.record.exists(), "no recording"
         rec = read_recording(self.record)
@@ -590,7 +590,7 @@ def host_run_factory(tmp_path: Path) -> Iterator[Callable[..., HostRun]]:
         k = len(runs)
         rec = tmp_path / f"run{k}.mcap" if record else None
         eps = connect if connect is not None else [t.endpoint for t in team]
-        cmd = [sys.executable, "-m", "host.controller.cli", "run", "--json", "--prefix", prefix,
+        cmd = [sys.executable, "-m", "host.cli.main", "run", "--json", "--prefix", prefix,
                "--thimbles", ",".join(f"{t.name}={t.device_id}" for t in team)]
         for ep in eps:
             cmd += ["--connect", ep]

@@ -142,7 +142,7 @@ backend = "emulated"
 
 
 def _deploy(sshd: Sshd, *args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "host.controller.cli", "deploy",
+    return subprocess.run([sys.executable, "-m", "host.cli.main", "deploy",
                            *sshd.deploy_args(), *args], capture_output=True, text=True,
                           timeout=timeout, stdin=subprocess.DEVNULL)
 
@@ -282,7 +282,7 @@ def test_deploy_over_ssh_alive_and_rerun_safe(sshd: Sshd, tmp_path: Path) -> Non
         # one new process runs the new config, alive again.
         keys = tmp_path / "keys"
         for cmd in (["init"], ["issue", "deployed"]):
-            k = subprocess.run([sys.executable, "-m", "host.controller.cli", "keys", *cmd,
+            k = subprocess.run([sys.executable, "-m", "host.cli.main", "keys", *cmd,
                                 "--dir", str(keys)], capture_output=True, text=True, timeout=60)
             assert k.returncode == 0, k.stdout + k.stderr
         cfg.write_text(_device_toml(target, port, name="redeployed", tls=True))
@@ -368,7 +368,7 @@ def test_init_systemd_refused_where_systemd_does_not_run(sshd: Sshd, tmp_path: P
 def test_install_script_is_valid_sh(tmp_path: Path, init: str) -> None:
     """Both branches of the generated script parse (sh -n), also the systemd one that this
     machine cannot run."""
-    from host.controller.deploy import DeployOptions, Layout, SshTarget, install_script
+    from host.ops.deploy import DeployOptions, Layout, SshTarget, install_script
 
     opts = DeployOptions(target=SshTarget("127.0.0.1"), config=tmp_path / "x.toml",
                          layout=Layout(), init=init, extras=("spi", "i2c"))
@@ -389,7 +389,7 @@ def test_extras_endpoints_and_ssh_options() -> None:
     """The pure parts: extras from the config, where the alive check connects, ssh argv."""
     from pi_thimble import config
 
-    from host.controller.deploy import DeployError, SshTarget, check_endpoints, extras_for
+    from host.ops.deploy import DeployError, SshTarget, check_endpoints, extras_for
 
     pi = config.loads('[hardware]\nbackend = "pi"\n[hardware.adc]\nchip = "ads1115"\n'
                       '[hardware.servos]\ndriver = "lgpio"\n')

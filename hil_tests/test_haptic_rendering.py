@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from host.bridge.operators.scripted import PhaseDurations
-from host.bridge.recording import read_recording
-from host.controller.experiment_iv import run_pick_and_place
+from host.experiments.iv import run_pick_and_place
+from host.operators.scripted import PhaseDurations
+from host.recording.recorder import read_recording
 
 SHORT = PhaseDurations(approach=0.3, close=3.0, lift=1.5, carry=1.5, place=1.0, open=1.0)
 S_H = 4.7 / 30.0

@@ -255,7 +255,7 @@ def test_duplicate_id_refused(tmp_path: Path) -> None:
             time.sleep(0.05)
         # `thimble-host devices` reports the clash by name instead of merging the two
         dev = subprocess.run(
-            [sys.executable, "-m", "host.controller.cli", "devices", "--seconds", "1.5",
+            [sys.executable, "-m", "host.cli.main", "devices", "--seconds", "1.5",
              "--prefix", PREFIX, "--connect", f"tcp/127.0.0.1:{pa}"],
             capture_output=True, text=True, timeout=60)
         assert dev.returncode == 0, dev.stderr

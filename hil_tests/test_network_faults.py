@@ -2,7 +2,7 @@
 
 - a Zenoh router (`thimble-host router`) between them, SIGKILLed and restarted on the same
   endpoint → data flows again within 5 s in both directions, no other process restarted;
-- a fault-injecting link (`python -m sim.faultlink`: delay 20 ± 5 ms, 5 % loss, reordering,
+- a fault-injecting link (`python -m host.ops.faultlink`: delay 20 ± 5 ms, 5 % loss, reordering,
   duplicates, a 2 s blackout) → the pick and place succeeds (no drop), no command outside the
   limits (every State and what the emulated servo chips received), the devices go SAFE during
   the blackout and come back ACTIVE after it.
@@ -65,7 +65,7 @@ def test_router_killed_and_restarted_data_flows_again_within_5s(
     hil.pi_skip("the Pi's own config would have to connect to this router")
     rport = free_port_factory()
     rep = f"tcp/127.0.0.1:{rport}"
-    router = proc_factory("router", ["host.controller.cli", "router", "--listen", rep])
+    router = proc_factory("router", ["host.cli.main", "router", "--listen", rep])
     _wait_port(rport, router)
     # host and thimbles reach each other only through the router: clients
     team = team_factory(mode="client", connect=(rep,))
@@ -118,7 +118,7 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
     hport = free_port_factory()
     stats_path = tmp_path / "faultlink.json"
     blackout = (7.0, 2.0)  # [s] after the host's first command: while the team carries
-    argv = ["sim.faultlink", "--listen", f"tcp/127.0.0.1:{hport}", "--prefix", hil.prefix,
+    argv = ["host.ops.faultlink", "--listen", f"tcp/127.0.0.1:{hport}", "--prefix", hil.prefix,
             "--delay-ms", "20", "--jitter-ms", "5", "--loss", "0.05", "--reorder", "0.05",
             "--duplicate", "0.02", "--blackout", f"{blackout[0]}:{blackout[1]}",
             "--seed", "7", "--stats-file", str(stats_path)]
@@ -196,7 +196,7 @@ def test_fault_link_fates_match_the_parameters() -> None:
     """The fault link's per-message draws (pure, seeded): rates and delays as configured."""
     import random
 
-    from sim.faultlink import FaultParams, fate, in_blackout
+    from host.ops.faultlink import FaultParams, fate, in_blackout
 
     p = FaultParams(seed=3)
     rng = random.Random(p.seed)

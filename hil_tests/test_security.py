@@ -368,7 +368,7 @@ def test_through_a_router_only_the_host_commands(tmp_path: Path, pki: Any) -> No
     router_log = tmp_path / "router.log"
     with open(router_log, "wb") as f:
         router = subprocess.Popen(
-            [sys.executable, "-m", "host.controller.cli", "router", "--listen", rep,
+            [sys.executable, "-m", "host.cli.main", "router", "--listen", rep,
              "--tls-dir", str(pki.router)], stdout=f, stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL)
     device = None

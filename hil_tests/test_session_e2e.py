@@ -17,10 +17,10 @@ import time
 import numpy as np
 import pytest
 
-from host.bridge.operators.scripted import PhaseDurations
-from host.bridge.recording import read_recording
-from host.controller.experiment_iv import run_pick_and_place
-from host.controller.session import OperatorDropout
+from host.experiments.iv import run_pick_and_place
+from host.operators.scripted import PhaseDurations
+from host.recording.recorder import read_recording
+from host.session.loop import OperatorDropout
 
 DROPOUT = (4.0, 4.4)  # operator samples stop [s, session time]
 KILL_AT = 4.8  # the index device is killed [s, session time]

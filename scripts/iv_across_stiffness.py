@@ -40,7 +40,7 @@ KEYS = ("internal_force_mean", "internal_force_std", "internal_force_sigma_mean"
 
 def _run(name: str, n: int, k: int, rendering: str, runs: Path) -> None:
     out = runs / name
-    cmd = [sys.executable, "-m", "host.controller.cli", "experiment", "iv", "--json",
+    cmd = [sys.executable, "-m", "host.cli.main", "experiment", "iv", "--json",
            "--no-progress", "--robots", str(n), "--finger-stiffness", str(k), "--rendering",
            rendering, "--out", str(out)]
     print(" ".join(cmd[2:]), file=sys.stderr)
@@ -56,8 +56,8 @@ def _load(runs: Path, name: str, n: int, recompute: bool) -> dict | None:
         return None
     m = json.loads(p.read_text())
     if recompute:
-        from host.bridge.recording import read_recording
-        from host.controller import session_report as sr
+        from host.experiments import session_report as sr
+        from host.recording.recorder import read_recording
 
         m2 = sr.metrics(sr.series(read_recording(runs / name / f"iv_n{n}.mcap")))
         m2["goals"] = sr.goal_check(m2)

@@ -80,7 +80,7 @@ wheeldir=$(mktemp -d)
 # built from a temporary copy of firmware/ (as thimble-host deploy does): nothing is written
 # into the checkout
 "$PY" -c 'import sys; from pathlib import Path
-from host.controller.deploy import build_wheel, firmware_source
+from host.ops.deploy import build_wheel, firmware_source
 build_wheel(firmware_source(), Path(sys.argv[1]))' "$wheeldir"
 whl=$(basename "$wheeldir"/pi_thimble-*.whl)
 mkdir -p "$FS/opt/pi-check"

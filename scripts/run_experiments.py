@@ -32,7 +32,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sim.experiments.config import (  # noqa: E402
+from host.experiments.config import (  # noqa: E402
     FT_NOISE,
     GOALS,
     PAD_LOSS_MIN_S,
@@ -45,7 +45,7 @@ from sim.experiments.config import (  # noqa: E402
     WINDOWS,
     ExperimentConfig,
 )
-from sim.experiments.runner import run_experiment  # noqa: E402
+from host.experiments.runner import run_experiment  # noqa: E402
 from sim.team.lwr import ArmParams  # noqa: E402
 
 NAMES = ("i", "ii", "iii")

@@ -64,22 +64,22 @@ def test_an_upward_import_breaks_the_layers(tree_copy: Path) -> None:
     target = tree_copy / "host/controller/team_controller.py"
     original = target.read_text()
     try:
-        target.write_text(original + "\nimport host.controller.session  # noqa\n")
+        target.write_text(original + "\nimport host.session.loop  # noqa\n")
         r = _lint_copy(tree_copy)
         assert r.returncode != 0, r.stdout
-        assert "BROKEN" in r.stdout and "host.controller.session" in r.stdout, r.stdout
+        assert "BROKEN" in r.stdout and "host.session.loop" in r.stdout, r.stdout
     finally:
         target.write_text(original)
 
 
 def test_a_contract_on_a_missing_module_fails(tree_copy: Path) -> None:
-    moved = tree_copy / "host/controller/filters.py"
-    aside = tree_copy / "host/controller/filters_renamed.py"
+    moved = tree_copy / "host/ops"
+    aside = tree_copy / "host/ops_renamed"
     moved.rename(aside)
     try:
         r = _lint_copy(tree_copy)
         assert r.returncode != 0, r.stdout + r.stderr
-        assert "host.controller.filters" in r.stdout + r.stderr, r.stdout + r.stderr
+        assert "host.ops" in r.stdout + r.stderr, r.stdout + r.stderr
     finally:
         aside.rename(moved)
 

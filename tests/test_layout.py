@@ -14,7 +14,7 @@ def test_packages_import():
 
 def test_thimble_host_help():
     out = subprocess.run(
-        [sys.executable, "-m", "host.controller.cli", "--help"],
+        [sys.executable, "-m", "host.cli.main", "--help"],
         capture_output=True, text=True, timeout=60, check=True,
     )
     assert "experiment" in out.stdout and "demo" in out.stdout

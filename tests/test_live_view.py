@@ -132,7 +132,7 @@ WANT = ("team, object and thimbles", "finger force", "internal force", "session"
 def test_web_view_shows_the_session_entities(tmp_path) -> None:
     web, data = free_port(), free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "host.controller.cli", "run", "--emulated-thimbles",
+        [sys.executable, "-m", "host.cli.main", "run", "--emulated-thimbles",
          "--duration", "600", "--no-record", "--view", "--view-port", str(web),
          "--view-data-port", str(data)],
         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

@@ -16,7 +16,7 @@ and figures in docs/security.md):
   certificate's CN exactly (no wildcards). The rules filter messages on the faces of the
   session that carries the config: ingress (from the peer) and egress (to the peer).
 
-Identities (host.bridge.pki): ``pt-host`` (the host), ``pt-thimble-<device>`` (a thimble),
+Identities (host.ops.pki): ``pt-host`` (the host), ``pt-thimble-<device>`` (a thimble),
 ``pt-router-<name>`` (a router).
 """
 
@@ -34,7 +34,7 @@ from pi_thimble.errors import ConfigError
 log = logging.getLogger(__name__)
 
 SECURITY_MODES: tuple[str, ...] = ("mtls", "none")
-#: CN of the host's certificate (host.bridge.pki.HOST_CN)
+#: CN of the host's certificate (host.ops.pki.HOST_CN)
 HOST_CN = "pt-host"
 DEVICE_CN_PREFIX = "pt-thimble-"
 ROUTER_CN_PREFIX = "pt-router-"
@@ -241,7 +241,7 @@ def _subdirs(d: Path) -> list[str]:
 
 
 def keys_dir_identity(root: str | Path) -> tuple[Path, list[str], list[str]]:
-    """For a keys directory (host.bridge.pki layout) or an identity folder: the identity's
+    """For a keys directory (host.ops.pki layout) or an identity folder: the identity's
     folder, the CNs allowed to command (host role: to put anything), and the thimble CNs
     allowed to publish state.
 

@@ -13,7 +13,7 @@ The TOML section (for example ``[zenoh]`` of the device config) may hold::
     "transport/unicast/max_links" = 2
 
     security = "mtls"                   # "mtls" | "none" (see below)
-    [zenoh.tls]                         # this identity's PEM files (host.bridge.pki layout)
+    [zenoh.tls]                         # this identity's PEM files (host.ops.pki layout)
     ca = "/etc/pi-thimble/tls/ca.pem"
     cert = "/etc/pi-thimble/tls/cert.pem"
     key = "/etc/pi-thimble/tls/key.pem"

@@ -46,7 +46,7 @@ from host.controller.grasp import (  # noqa: F401 - the grasp pieces, one import
 from host.controller.impedance import SubtaskEnergy
 from host.controller.reference import ReferenceIntegrator, SubtaskReference
 from host.controller.subtasks import Grasp, grasp_from_poses
-from host.controller.team import TeamObservation
+from host.team.interface import TeamObservation
 
 __all__ = ["Gains", "SubtaskReference", "ReferenceIntegrator", "ControlOutput",
            "TeamController"]

@@ -1,4 +1,4 @@
-"""MujocoTeam: the N-arm MuJoCo scene behind ``host.controller.team.RobotTeam``.
+"""MujocoTeam: the N-arm MuJoCo scene behind ``host.team.interface.RobotTeam``.
 
 One control period (1 kHz by default) is a whole number of physics steps; any other period is
 refused, as dm_control does. Stepping keeps the invariant "``mj_step1`` has run at the current
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from host.controller.team import TeamObservation
+from host.team.interface import TeamObservation
 from sim.team.errors import StepError
 from sim.team.lwr import TORQUE_LIMITS
 from sim.team.scene import Scene, SceneConfig, build_scene

@@ -336,7 +336,7 @@ def stop_process() -> Callable[..., int]:
 
 def thimble_host(*args: str) -> list[str]:
     """The argv of ``thimble-host ARGS`` run by this interpreter."""
-    return [sys.executable, "-m", "host.controller.cli", *args]
+    return [sys.executable, "-m", "host.cli.main", *args]
 
 
 @pytest.fixture

@@ -106,7 +106,7 @@ def test_devices_cli_table_when_nothing_is_there(prefix, endpoint, processes,
 
 
 def test_devices_table_layout() -> None:
-    from host.controller.commands.devices import table
+    from host.cli.devices import table
 
     rows = [
         {"id": 1, "name": "thumb", "alive": True, "mode": "ACTIVE", "firmware_version": "0.1.0",

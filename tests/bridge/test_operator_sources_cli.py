@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from pi_thimble.net import free_port as _free_port
 
-from host.bridge.operators.keyboard import KeyboardOperator
+from host.operators.keyboard import KeyboardOperator
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -40,7 +40,7 @@ def test_keyboard_keys_move_the_hand_and_q_ends() -> None:
 
 
 def _run(args: list[str], tmp: Path, stdin: str | None = None, timeout: float = 180):
-    p = subprocess.Popen([sys.executable, "-m", "host.controller.cli", "run", *args],
+    p = subprocess.Popen([sys.executable, "-m", "host.cli.main", "run", *args],
                          cwd=tmp, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, env={**os.environ, "HOME": str(tmp)})
     try:
@@ -53,7 +53,7 @@ def _run(args: list[str], tmp: Path, stdin: str | None = None, timeout: float = 
 
 
 def test_run_with_the_keyboard_operator(tmp_path) -> None:
-    from host.bridge.recording import read_recording
+    from host.recording.recorder import read_recording
 
     rec = tmp_path / "k.mcap"
     rc, out, err = _run(["--operator", "keyboard", "--thimbles", "none", "--no-progress",
@@ -67,7 +67,7 @@ def test_run_with_the_keyboard_operator(tmp_path) -> None:
 
 
 def test_example_publisher_drives_a_zenoh_session(tmp_path) -> None:
-    from host.bridge.recording import read_recording
+    from host.recording.recorder import read_recording
 
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from host.bridge.operators import (
+from host.operators import (
     OperatorConfigError,
     OperatorPayloadError,
     OperatorSample,

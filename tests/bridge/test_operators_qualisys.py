@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 from qtm_rt.packet import QRTPacket
 
-from host.bridge.operators import OperatorConfigError
-from host.bridge.operators.qualisys import (
+from host.operators import OperatorConfigError
+from host.operators.qualisys import (
     FingertipSource,
     QualisysConfig,
     QualisysOperator,

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from host.bridge.operators import OperatorConfigError, OperatorError, is_stale
-from host.bridge.operators.scripted import ScriptedOperator, ScriptedParams
-from host.bridge.recording import Recorder
-from host.bridge.replay import ReplayOperator, load_operator_samples
+from host.operators import OperatorConfigError, OperatorError, is_stale
+from host.operators.replay import ReplayOperator, load_operator_samples
+from host.operators.scripted import ScriptedOperator, ScriptedParams
+from host.recording.recorder import Recorder
 
 
 class FakeClock:

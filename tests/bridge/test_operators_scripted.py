@@ -8,8 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from host.bridge.operators import OperatorConfigError, is_stale
-from host.bridge.operators.scripted import (
+from host.operators import OperatorConfigError, is_stale
+from host.operators.scripted import (
     DONE,
     PHASES,
     ScriptedOperator,

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from pi_thimble.net import free_port
 
-from host.bridge.operators import OperatorPayloadError, OperatorSample
-from host.bridge.operators.zenoh_topic import (
+from host.operators import OperatorPayloadError, OperatorSample
+from host.operators.zenoh_topic import (
     HEADER,
     ZenohOperatorSource,
     decode_payload,
@@ -84,8 +84,8 @@ TRACKER = textwrap.dedent("""
     import sys, time
     import numpy as np
     import zenoh
-    from host.bridge.operators import OperatorSample
-    from host.bridge.operators.zenoh_topic import make_zenoh_config, publish_operator_sample
+    from host.operators import OperatorSample
+    from host.operators.zenoh_topic import make_zenoh_config, publish_operator_sample
 
     ep, prefix = sys.argv[1], sys.argv[2]
     key = prefix + "/operator/fingertips"

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from host.bridge.operators.scripted import ScriptedOperator, ScriptedParams
-from host.bridge.recording import (
+from host.operators.scripted import ScriptedOperator, ScriptedParams
+from host.recording.recorder import (
     OPERATOR_CHANNEL,
     Recorder,
     RecordingError,

@@ -40,7 +40,7 @@ def session(tmp_path_factory) -> tuple[Path, int, int]:
     rec = d / "s.mcap"
     t0 = time.time_ns()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "host.controller.cli", "run", "--emulated-thimbles",
+        [sys.executable, "-m", "host.cli.main", "run", "--emulated-thimbles",
          "--duration", "2", "--no-progress", "--record", str(rec), "--json"],
         cwd=d, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "HOME": str(d)})
@@ -96,14 +96,14 @@ def test_second_reader_sees_wall_clock_metadata_enums_and_foxglove_schemas(sessi
 
 
 def test_replay_reads_the_new_and_the_old_time_base(session, tmp_path, monkeypatch) -> None:
-    from host.bridge import recording
-    from host.bridge.recording import Recorder, read_metadata, read_recording
+    from host.recording import recorder as recording
+    from host.recording.recorder import Recorder, read_metadata, read_recording
 
     rec, _, _ = session
     data = read_recording(rec)
     t_first = min(t for msgs in data.values() for t, _ in msgs)
     assert 0.0 <= t_first < 0.05  # session time, not 1.8e9 s
-    r = subprocess.run([sys.executable, "-m", "host.controller.cli", "replay", str(rec),
+    r = subprocess.run([sys.executable, "-m", "host.cli.main", "replay", str(rec),
                         "--out", str(tmp_path / "new"), "--json"], capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 0, r.stderr
@@ -127,7 +127,7 @@ def test_replay_reads_the_new_and_the_old_time_base(session, tmp_path, monkeypat
     again = read_recording(old)
     assert again["/subtask/state"][5][0] == pytest.approx(data["/subtask/state"][5][0],
                                                           abs=1e-9)
-    r = subprocess.run([sys.executable, "-m", "host.controller.cli", "replay", str(old),
+    r = subprocess.run([sys.executable, "-m", "host.cli.main", "replay", str(old),
                         "--out", str(tmp_path / "old"), "--json"], capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 0, r.stderr

@@ -1,4 +1,4 @@
-"""host.bridge.recording_process: the Recorder in a child process writes the same file, reports
+"""host.recording.process: the Recorder in a child process writes the same file, reports
 what fails, and finishes the file when its parent dies."""
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from host.bridge.operators.scripted import ScriptedOperator, ScriptedParams
-from host.bridge.recording import Recorder, RecordingError, read_metadata, read_recording
-from host.bridge.recording_process import RecorderProcess
+from host.operators.scripted import ScriptedOperator, ScriptedParams
+from host.recording.process import RecorderProcess
+from host.recording.recorder import Recorder, RecordingError, read_metadata, read_recording
 
 
 def _session_like(rec: Recorder | RecorderProcess) -> None:
@@ -81,7 +81,7 @@ def test_the_child_finishes_the_file_when_the_parent_is_killed(tmp_path) -> None
     path = tmp_path / "d.mcap"
     script = textwrap.dedent(f"""
         import sys, time
-        from host.bridge.recording_process import RecorderProcess
+        from host.recording.process import RecorderProcess
         rp = RecorderProcess({str(path)!r})
         for k in range(200):
             rp.write("/a", 0.01 * k, {{"k": k}})

@@ -24,7 +24,7 @@ import numpy  # noqa: F401
 import zenoh  # noqa: F401
 from pi_thimble import cli as pi_cli
 
-from host.controller import cli as host_cli
+from host.cli import main as host_cli
 
 MAINS = {"thimble-host": host_cli.main, "pi-thimble": pi_cli.main}
 

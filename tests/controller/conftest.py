@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from host.controller import quaternion as quat
-from host.controller.team import TeamObservation
+from host.team.interface import TeamObservation
 
 G = np.array([0.0, 0.0, -9.81])
 

@@ -7,7 +7,7 @@ import sys
 
 def test_bench_control_json():
     out = subprocess.run(
-        [sys.executable, "-m", "host.controller.cli", "bench", "control", "--robots", "2,3",
+        [sys.executable, "-m", "host.cli.main", "bench", "control", "--robots", "2,3",
          "--steps", "20", "--ticks", "0", "--json"],
         capture_output=True, text=True, timeout=120,
     )
@@ -22,7 +22,7 @@ def test_bench_control_json():
 
 def test_bench_rejects_bad_robots():
     out = subprocess.run(
-        [sys.executable, "-m", "host.controller.cli", "bench", "control", "--robots", "1"],
+        [sys.executable, "-m", "host.cli.main", "bench", "control", "--robots", "1"],
         capture_output=True, text=True, timeout=120,
     )
     assert out.returncode == 2 and "--robots" in out.stderr

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from pi_thimble import latency as dev_lat
 
-from host.controller import bench_latency as bl
+from host.ops import bench_latency as bl
 
 # ----------------------------------------------------------------------------- pure parts
 
@@ -177,7 +177,7 @@ def test_analyse_synthetic():
 def test_bench_latency_short_real_run():
     seconds, rate = 2.5, 100.0
     out = subprocess.run(
-        [sys.executable, "-m", "host.controller.cli", "bench", "latency", "--seconds",
+        [sys.executable, "-m", "host.cli.main", "bench", "latency", "--seconds",
          str(seconds), "--rate", str(rate), "--realtime", "5", "--json"],
         capture_output=True, text=True, timeout=110)
     assert out.returncode == 0, out.stdout + out.stderr
@@ -243,7 +243,7 @@ def test_bench_latency_short_real_run():
 
 def test_bench_latency_rejects_bad_arguments():
     out = subprocess.run(
-        [sys.executable, "-m", "host.controller.cli", "bench", "latency", "--seconds", "0"],
+        [sys.executable, "-m", "host.cli.main", "bench", "latency", "--seconds", "0"],
         capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "--seconds" in out.stderr
 

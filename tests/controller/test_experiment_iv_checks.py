@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from host.controller import experiment_iv as iv
+from host.experiments import iv as iv
 
 
 def _series(pf: np.ndarray) -> dict:

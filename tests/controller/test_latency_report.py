@@ -1,10 +1,10 @@
-"""Per-stage latency of the haptic path from recorded messages (host.controller.latency_report)."""
+"""Per-stage latency of the haptic path from recorded messages (host.experiments.latency_report)."""
 
 from __future__ import annotations
 
 import pytest
 
-from host.controller.latency_report import format_stages, latency_stages
+from host.experiments.latency_report import format_stages, latency_stages
 
 
 def _rec(offset: float = 0.0) -> dict:

@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from host.bridge.operators.base import HandPose, OperatorSample
 from host.controller.mappings import (
     ThimbleLimits,
     fingertip_grasp_matrix,
@@ -21,6 +20,7 @@ from host.controller.rendering import (
     pose_squeeze_limit,
     squeeze_limit,
 )
+from host.operators.base import HandPose, OperatorSample
 
 S_H = 4.7 / 30.0
 
@@ -105,9 +105,9 @@ def test_an_uneven_push_along_the_normals_is_squeeze() -> None:
 
 def test_a_tracked_hand_frames_rotation_reaches_the_cooperative_command() -> None:
     """(26)–(29): ω_vo is the hand frame's angular velocity when it is tracked."""
-    from host.bridge.operators.scripted import ScriptedOperator, ScriptedParams
     from host.controller import quaternion as quat
-    from host.controller.session import SessionConfig, TeleopSession
+    from host.operators.scripted import ScriptedOperator, ScriptedParams
+    from host.session.loop import SessionConfig, TeleopSession
     from sim.team.mujoco_team import MujocoTeam
     from sim.team.scene import SceneConfig, build_scene
 
@@ -135,7 +135,7 @@ def test_a_tracked_hand_frames_rotation_reaches_the_cooperative_command() -> Non
 # ------------------------------------------------------------------ keep-alive
 
 def test_command_keeper_bridges_short_stalls_only() -> None:
-    from host.controller.keepalive import CommandKeeper
+    from host.session.keepalive import CommandKeeper
 
     now = [0.0]
     sent: list[float] = []

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from host.bridge.operators.scripted import PhaseDurations, ScriptedOperator, ScriptedParams
-from host.controller.session import SessionConfig, TeleopSession
+from host.operators.scripted import PhaseDurations, ScriptedOperator, ScriptedParams
+from host.session.loop import SessionConfig, TeleopSession
 
 
 def pad_forces_after_close(n: int) -> np.ndarray:

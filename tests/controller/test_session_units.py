@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from host.bridge.operators.base import OperatorSample
-from host.bridge.operators.scripted import PhaseDurations, ScriptedOperator, ScriptedParams
 from host.controller import mappings
-from host.controller.session import (
+from host.experiments.session_report import goal_check, metrics, pearson, series
+from host.operators.base import OperatorSample
+from host.operators.scripted import PhaseDurations, ScriptedOperator, ScriptedParams
+from host.session.loop import (
     Butterworth,
     OperatorDropout,
     OperatorWatch,
@@ -28,7 +29,6 @@ from host.controller.session import (
     squeeze_forces,
     thimble_frames,
 )
-from host.controller.session_report import goal_check, metrics, pearson, series
 
 
 def _sample(t: float, tips, seq: int = 0, valid=None) -> OperatorSample:
@@ -219,7 +219,7 @@ def test_pearson() -> None:
 
 def test_short_session_without_thimbles_records_and_freezes(tmp_path) -> None:
     """Approach, close (open loop: no thimbles), a frozen operator, over the real MuJoCo team."""
-    from host.bridge.recording import Recorder, read_recording
+    from host.recording.recorder import Recorder, read_recording
     from sim.team.mujoco_team import MujocoTeam
     from sim.team.scene import SceneConfig, build_scene
 
@@ -258,9 +258,9 @@ def test_replay_command_reproduces_the_report(tmp_path) -> None:
     """`thimble-host replay` on a session recording writes the figures and the same metrics."""
     import json
 
-    from host.bridge.recording import Recorder
-    from host.controller import session_report
-    from host.controller.cli import main
+    from host.cli.main import main
+    from host.experiments import session_report
+    from host.recording.recorder import Recorder
     from sim.team.mujoco_team import MujocoTeam
     from sim.team.scene import SceneConfig, build_scene
 
@@ -271,7 +271,7 @@ def test_replay_command_reproduces_the_report(tmp_path) -> None:
     with Recorder(path) as rec:
         TeleopSession(team, ScriptedOperator(params, threaded=False), {},
                       SessionConfig(realtime=False, duration_s=1.0), recorder=rec).run()
-    from host.bridge.recording import read_recording
+    from host.recording.recorder import read_recording
 
     live = session_report.metrics(session_report.series(read_recording(path)))
     out = tmp_path / "replay"
@@ -284,7 +284,7 @@ def test_replay_command_reproduces_the_report(tmp_path) -> None:
     assert main(["replay", str(tmp_path / "missing.mcap")]) == 2  # usage: no such file
 
     # the recorded operator drives a new session (ReplayOperator, stepped on session time)
-    from host.bridge.replay import ReplayOperator
+    from host.operators.replay import ReplayOperator
 
     team2 = MujocoTeam(build_scene(SceneConfig(n_robots=2, table_size=(0.6, 0.6))))
     summary = TeleopSession(team2, ReplayOperator(path), {},
@@ -298,7 +298,7 @@ def test_thimble_service_helpers(tmp_path) -> None:
 
     from pi_thimble import config
 
-    from host.controller.thimble_services import (
+    from host.session.thimble_services import (
         ThimbleServices,
         ThimbleSpec,
         free_port,
@@ -323,7 +323,7 @@ def test_thimble_service_helpers(tmp_path) -> None:
 
 
 def test_pacing_makes_up_jitter_and_not_stalls() -> None:
-    from host.controller.session_steps import pace
+    from host.session.steps import pace
 
     assert pace(-0.004, 0.01) == (0.004, 0.0)  # ahead: sleep
     assert pace(0.006, 0.01) == (0.0, 0.0)  # jitter: the next periods make it up
@@ -333,7 +333,7 @@ def test_pacing_makes_up_jitter_and_not_stalls() -> None:
 
 
 def test_busy_figures_of_the_pacing_periods() -> None:
-    from host.controller.session_steps import busy_figures
+    from host.session.steps import busy_figures
 
     b = busy_figures([0.002, 0.004, 0.006, 0.008], 0.01)
     assert b["duty"] == 0.5 and b["max_ms"] == 8.0 and b["periods"] == 4

@@ -12,13 +12,13 @@ from host.controller import impedance as imp
 from host.controller import quaternion as quat
 from host.controller import subtasks as st
 from host.controller.errors import ControllerError, GainError, NotLatchedError
-from host.controller.team import RobotTeam
 from host.controller.team_controller import (
     Gains,
     ReferenceIntegrator,
     SubtaskReference,
     TeamController,
 )
+from host.team.interface import RobotTeam
 
 
 def run(team, ctl, integ, seconds, command=None, record=None):

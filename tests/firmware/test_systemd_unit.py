@@ -12,7 +12,7 @@ from pathlib import Path, PurePosixPath
 
 import pytest
 
-from host.controller.deploy import Layout, render_unit, shipped_unit
+from host.ops.deploy import Layout, render_unit, shipped_unit
 
 SYSTEMD_ANALYZE = shutil.which("systemd-analyze") or "/usr/bin/systemd-analyze"
 needs_analyze = pytest.mark.skipif(not os.path.exists(SYSTEMD_ANALYZE),

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from host.controller.deploy import build_wheel, firmware_source, wheel_digest, wheel_metadata
+from host.ops.deploy import build_wheel, firmware_source, wheel_digest, wheel_metadata
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -1,7 +1,7 @@
 """Helpers shared by tests/security and hil_tests/test_security.py (loaded by path: pytest
 runs in importlib mode).
 
-Credentials made by host.bridge.pki in a temporary folder (outside the repository): the
+Credentials made by host.ops.pki in a temporary folder (outside the repository): the
 project CA with the host, two thimbles, a router and an expired host certificate, and a
 second (foreign) CA with a certificate that claims the host's CN.
 """
@@ -15,7 +15,7 @@ from pathlib import Path
 from pi_thimble.net import free_port  # noqa: F401 - the tests take it from here
 from pi_thimble.security import TlsFiles
 
-from host.bridge.pki import HOST_CN, KeyStore
+from host.ops.pki import HOST_CN, KeyStore
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,5 @@
 """Fixtures of the security tests: the credentials (``pki``) made once per session in a
-temporary folder by host.bridge.pki (see _pki.py)."""
+temporary folder by host.ops.pki (see _pki.py)."""
 
 from __future__ import annotations
 

@@ -91,7 +91,7 @@ def test_forged_states_and_info_replies_at_the_host() -> None:
         assert client.state().force == pytest.approx(100.0)
         qbl.undeclare()
         # what such an Info does to the host's limits: the session takes the minimum with
-        # its defaults (host.controller.session), so it can only lower them
+        # its defaults (host.session.loop), so it can only lower them
         lim = mappings.ThimbleLimits(
             tilt_max=min(mappings.ThimbleLimits().tilt_max, float(info.limits.tilt_max)),
             d_max=min(mappings.ThimbleLimits().d_max, float(info.limits.d_max)))

@@ -1,4 +1,4 @@
-"""host.bridge.pki and `thimble-host keys`: certificates with the usages mutual TLS needs, safe
+"""host.ops.pki and `thimble-host keys`: certificates with the usages mutual TLS needs, safe
 file permissions, no silent overwrite, never inside the repository, no key material printed."""
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID
 
-from host.bridge import pki
-from host.controller.cli import main as host_main
+from host.cli.main import main as host_main
+from host.ops import pki
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -153,7 +153,7 @@ def test_keys_cli_init_issue_list_never_print_key_material(tmp_path: Path, capsy
 
 def test_keys_cli_as_a_process(tmp_path: Path) -> None:
     env = dict(os.environ, THIMBLE_KEYS_DIR=str(tmp_path / "envk"))
-    r = subprocess.run([sys.executable, "-m", "host.controller.cli", "keys", "init"],
+    r = subprocess.run([sys.executable, "-m", "host.cli.main", "keys", "init"],
                        capture_output=True, text=True, env=env, timeout=60)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "envk" / "host" / "cert.pem").is_file()

@@ -1,4 +1,4 @@
-"""host.controller.thimble_services with a keys directory: emulated thimbles (real processes)
+"""host.session.thimble_services with a keys directory: emulated thimbles (real processes)
 listen on tls/ with their ACL, and host_zenoh_config connects as pt-host."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import pytest
 from pi_thimble.links.zenoh_link import ZenohLink
 from pi_thimble.protocol import Command, CommandMode, Mode, State
 
-from host.controller.thimble_services import (
+from host.session.thimble_services import (
     ServiceError,
     ThimbleServices,
     ThimbleSpec,

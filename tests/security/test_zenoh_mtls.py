@@ -79,7 +79,7 @@ def test_mtls_admits_the_ca_certified_peer_and_refuses_the_others(pki, helpers, 
 def test_verify_name_refuses_a_server_without_the_endpoints_san(pki, helpers, opened,
                                                                 tmp_path):
     """The connecting side checks the listener's SAN against the endpoint's host."""
-    from host.bridge import pki as hpki
+    from host.ops import pki as hpki
 
     store = hpki.KeyStore(pki.root)
     saved = hpki.DEFAULT_SANS

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.experiments import metrics
-from sim.experiments.runner import (
+from host.experiments import metrics
+from host.experiments.runner import (
     ExperimentConfig,
     ExperimentError,
     closing_pattern,
@@ -128,7 +128,7 @@ def test_squeeze_with_moments_leaves_no_moment_on_any_pad(n: int) -> None:
 
 
 def test_grasp_squeeze_is_even_for_four_arms() -> None:
-    from sim.experiments import runner
+    from host.experiments import runner
 
     cfg = ExperimentConfig(name="ii", n_robots=4, **SHORT)
     run = runner._Run(cfg, cfg.gap, None, 3.0)
@@ -174,7 +174,7 @@ def test_bad_config_is_refused() -> None:
 
 
 def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "host.controller.cli", *args],
+    return subprocess.run([sys.executable, "-m", "host.cli.main", *args],
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -193,8 +193,8 @@ def test_cli_prints_one_json_object_and_writes_files(tmp_path: Path) -> None:
 
 
 def test_cli_experiment_iv_is_offered(tmp_path: Path) -> None:
-    """iv runs through host.controller.experiment_iv (its end-to-end test is in hil_tests)."""
-    import host.controller.experiment_iv as iv
+    """iv runs through host.experiments.iv (its end-to-end test is in hil_tests)."""
+    import host.experiments.iv as iv
 
     assert callable(iv.run)
     p = _cli("experiment", "--help")

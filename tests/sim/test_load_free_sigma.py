@@ -10,11 +10,11 @@ MASSES = [0.25, 1.0, 2.0]
 
 
 def _hold(mass: float, tmp_path) -> dict:
-    from host.bridge.operators.scripted import PhaseDurations, ScriptedOperator, ScriptedParams
-    from host.bridge.recording import Recorder, read_recording
     from host.controller.mappings import internal_force
-    from host.controller.session import SessionConfig, TeleopSession
-    from host.controller.session_report import series
+    from host.experiments.session_report import series
+    from host.operators.scripted import PhaseDurations, ScriptedOperator, ScriptedParams
+    from host.recording.recorder import Recorder, read_recording
+    from host.session.loop import SessionConfig, TeleopSession
     from sim.team.mujoco_team import MujocoTeam, SensorNoise
     from sim.team.scene import SceneConfig, build_scene
 

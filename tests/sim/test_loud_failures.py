@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from host.controller.commands import experiment as cmd
-from sim.experiments import runner
+from host.cli import experiment as cmd
+from host.experiments import runner
 
 
 def _args(tmp_path: Path, check: bool) -> argparse.Namespace:
@@ -55,7 +55,7 @@ def _iii_series(lost_from: float, lost_to: float, n: int = 4, dt: float = 1e-3) 
     at 0 N from lost_from to lost_to [s after the latch]."""
     import numpy as np
 
-    from sim.experiments.config import PHASE_WINDOW
+    from host.experiments.config import PHASE_WINDOW
 
     t = np.arange(0.0, 2.15, dt)
     ph = np.where(t < 0.1, -1, np.where(t < 0.15, 0, PHASE_WINDOW))
@@ -70,8 +70,8 @@ def _iii_series(lost_from: float, lost_to: float, n: int = 4, dt: float = 1e-3) 
 
 
 def test_iii_judges_the_hold_after_the_impact_and_reports_the_bounce() -> None:
-    from sim.experiments import judge
-    from sim.experiments.config import IMPACT_WINDOW, ExperimentConfig
+    from host.experiments import judge
+    from host.experiments.config import IMPACT_WINDOW, ExperimentConfig
 
     cfg = ExperimentConfig(name="iii", n_robots=4)
     bounce = judge.measure(cfg, _iii_series(0.0, 0.045), 1e-3)  # right after the latch
@@ -87,8 +87,8 @@ def test_iii_judges_the_hold_after_the_impact_and_reports_the_bounce() -> None:
 def test_a_few_milliseconds_of_chatter_are_reported_not_judged() -> None:
     import numpy as np
 
-    from sim.experiments import judge, metrics
-    from sim.experiments.config import PAD_LOSS_MIN_S, ExperimentConfig
+    from host.experiments import judge, metrics
+    from host.experiments.config import PAD_LOSS_MIN_S, ExperimentConfig
 
     m = np.zeros((12, 2), dtype=bool)
     m[2:5, 0] = True  # 3 samples

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from host.controller.team import RobotTeam, TeamObservation
+from host.team.interface import RobotTeam, TeamObservation
 from sim.team.errors import StepError
 from sim.team.mujoco_team import MujocoTeam, SensorNoise
 from sim.team.scene import SceneConfig, build_scene

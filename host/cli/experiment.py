@@ -1,0 +1,141 @@
+"""`thimble-host experiment {i,ii,iii,iv}`: run one of the paper's experiments (Sec. IV).
+
+Writes the figure (PNG, like the paper's Figs. 6–8) and a metrics JSON into ``--out``, prints
+a short table on stdout, or with ``--json`` one JSON object on stdout. Every failure of the run
+(``failures`` in the JSON: a drop, a pad that lost contact while holding, a missed target, lost
+real time, a missed goal) is printed to stderr as ``FAILED: ...``; with ``--check`` the command
+then exits 1. A progress bar goes to
+stderr so that ``--json`` output stays clean. ``iv`` (the human pick-and-place) lives in
+``host.experiments.iv`` and is dispatched there when that module exists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+import time
+from pathlib import Path
+
+from host.experiments.session_report import report_failures
+
+CHOICES = ("i", "ii", "iii", "iv")
+
+
+def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "experiment",
+        help="run one of the paper's experiments (i, ii, iii, iv) and write figures and metrics",
+        description="Run one of the paper's experiments on the simulated LWR team with the "
+        "paper's gains; write a PNG figure and a metrics JSON.",
+    )
+    p.add_argument("name", choices=CHOICES, help="which experiment (the paper's numbering)")
+    p.add_argument("--robots", type=int, default=2, help="number of arms N, 2..8 (default 2)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--out", type=Path, default=Path("out/experiments"),
+                   help="directory for figures and metrics (default out/experiments)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
+    p.add_argument("--viewer", action="store_true",
+                   help="open the MuJoCo viewer (needs a display)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="measured-phase duration [s] (default: the paper's)")
+    p.add_argument("--no-noise", action="store_true", help="exact wrench sensors (no noise, bias)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--check", action="store_true",
+                   help="exit 1 when the run failed: object dropped, a pad lost contact while "
+                   "holding, target missed, real time lost (iv) or a goal missed")
+    from host.controller.rendering import add_rendering_arguments
+
+    add_rendering_arguments(p)  # (iv) only
+    p.set_defaults(func=run)
+    return p
+
+
+class _Progress:
+    """A one-line progress bar on stderr."""
+
+    def __init__(self, label: str, enabled: bool) -> None:
+        self.label, self.enabled, self._last = label, enabled and sys.stderr is not None, -1
+
+    def __call__(self, frac: float) -> None:
+        if not self.enabled:
+            return
+        pct = int(100 * min(max(frac, 0.0), 1.0))
+        if pct == self._last:
+            return
+        self._last = pct
+        bar = "#" * (pct // 4) + "-" * (25 - pct // 4)
+        sys.stderr.write(f"\r{self.label} [{bar}] {pct:3d}%")
+        if pct == 100:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _table(result: dict) -> str:
+    rows = []
+    for k, v in result.items():
+        if isinstance(v, dict):
+            continue
+        if k == "failures":
+            continue  # printed to stderr, one line each
+        if isinstance(v, list):
+            v = "[" + ", ".join(f"{x:.3g}" if isinstance(x, float) else str(x) for x in v) + "]"
+        elif isinstance(v, float):
+            v = f"{v:.4g}"
+        rows.append(f"  {k:<34} {v}")
+    return "\n".join(rows)
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    """Refuse bad flags before any work (exit 2, docs/cli.md)."""
+    from pi_thimble.errors import ConfigError
+
+    from host.cli.common import check_robots, output_dir, positive
+
+    check_robots(args.robots)
+    positive("--duration", args.duration, unit="s")
+    if args.viewer and args.name == "iv":
+        raise ConfigError("--viewer", True, "with experiments i, ii, iii only ((iv) has "
+                          "no viewer; leave --viewer out)")
+    args.out = output_dir("--out", args.out)  # absolute, resolved once
+
+
+def run(args: argparse.Namespace) -> int:
+    _check_args(args)
+    if args.name == "iv":
+        try:
+            mod = importlib.import_module("host.experiments.iv")
+        except ModuleNotFoundError as exc:
+            if exc.name not in ("host.experiments.iv",):
+                raise
+            print("thimble-host experiment iv: not implemented yet "
+                  "(module host.experiments.iv is missing)", file=sys.stderr)
+            return 2
+        return int(mod.run(args) or 0)
+
+    from host.experiments.runner import ExperimentConfig, run_experiment
+
+    cfg = ExperimentConfig(
+        name=args.name, n_robots=args.robots, seed=args.seed, noise=not args.no_noise,
+        duration=args.duration, viewer=args.viewer,
+    )
+    progress = _Progress(f"experiment {args.name} N={args.robots}", not args.no_progress)
+    t0 = time.perf_counter()
+    result = run_experiment(cfg, out_dir=args.out, progress=progress)
+    result.pop("_series", None)
+    result["wall_time_s"] = round(time.perf_counter() - t0, 3)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"experiment_{args.name}_n{args.robots}.json").write_text(
+        json.dumps(result, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"experiment ({args.name}), N = {args.robots}, seed {args.seed}, "
+              f"noise {'off' if args.no_noise else 'on'}")
+        print(_table(result))
+        print("  goals: " + ", ".join(f"{k}={'ok' if ok else 'MISSED'}"
+                                      for k, ok in result["goals"].items()))
+    return report_failures(f"experiment ({args.name}) N={args.robots}", result["failures"],
+                           getattr(args, "check", False))

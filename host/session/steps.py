@@ -1,0 +1,141 @@
+"""The pure per-tick work of the teleoperation session: fingertip velocities, the clutch's
+hysteresis, pad squeezes, thimble frames, the pad contact offset and the operator watchdog.
+Each is a function of its inputs (tested in tests/controller/test_session_units.py);
+:class:`host.session.loop.TeleopSession` is the loop around them."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from host.operators.base import OperatorSample, is_stale
+
+__all__ = ["finger_velocities", "engage_update", "squeeze_forces", "thimble_frames",
+           "pad_offset", "OperatorWatch", "operator_status", "pace", "busy_figures"]
+
+
+def pace(lag_s: float, jitter_s: float) -> tuple[float, float]:
+    """The pacing decision at an operator tick for a lag ``lag_s`` of session time behind the
+    wall clock (negative: ahead): (sleep [s], stall [s]). Ahead: sleep the difference. Behind by
+    up to ``jitter_s``: neither (the next periods make it up). Behind by more: a stall of the
+    whole lag, which the caller does not make up (it moves its pacing origin by it)."""
+    if lag_s < 0:
+        return -lag_s, 0.0
+    return 0.0, (lag_s if lag_s > jitter_s else 0.0)
+
+
+def busy_figures(busy: list[float], period_s: float) -> dict[str, float]:
+    """How much of each pacing period the loop worked: p50 / p99 / max [ms] and the mean share
+    of the period (``duty``; above 1 the loop cannot keep real time on this machine)."""
+    if not busy:
+        return {"p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan, "duty": math.nan,
+                "periods": 0, "period_ms": 1e3 * period_s}
+    b = np.asarray(busy) * 1e3
+    p50, p99 = np.percentile(b, [50, 99])
+    return {"p50_ms": round(float(p50), 3), "p99_ms": round(float(p99), 3),
+            "max_ms": round(float(b.max()), 3),
+            "duty": round(float(b.mean()) / (1e3 * period_s), 3), "periods": int(b.size),
+            "period_ms": round(1e3 * period_s, 3)}
+
+
+def finger_velocities(prev: OperatorSample | None, cur: OperatorSample) -> np.ndarray | None:
+    """Fingertip velocities (M, 3) [m/s] by finite difference of two consecutive valid samples;
+    None if there is no previous sample, either is untracked, or time did not advance."""
+    if prev is None or not prev.valid or not cur.valid or prev.m != cur.m:
+        return None
+    dt = cur.t - prev.t
+    if not dt > 0:
+        return None
+    return (cur.fingertips - prev.fingertips) / dt
+
+
+def engage_update(engaged: bool, below_s: float, squeeze_n: float, dt: float, on_n: float,
+                  off_n: float, hold_s: float) -> tuple[bool, float]:
+    """Hysteresis of the cooperative clutch, one step of ``dt`` [s].
+
+    Engage when the squeeze exceeds ``on_n``; release once it has stayed below ``off_n`` for
+    ``hold_s`` (a short dip while the grip settles does not drop the cooperative motion).
+    Returns (engaged, time spent below off_n [s]).
+    """
+    if not math.isfinite(squeeze_n):
+        return engaged, below_s
+    if not engaged:
+        return (squeeze_n > on_n), 0.0
+    if squeeze_n >= off_n:
+        return True, 0.0
+    below_s += dt
+    return (below_s < hold_s), below_s
+
+
+def squeeze_forces(h_m: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Each pad's squeeze [N] (N,): the measured force ON the pad against its inward normal,
+    f_i = −h_m,i[:3] · n̂_i (positive while the pad presses the object)."""
+    return -np.einsum("ij,ij->i", h_m[:, :3], normals)
+
+
+
+
+def thimble_frames(fingertips: np.ndarray) -> np.ndarray:
+    """Rotation matrices (M, 3, 3) of each thimble frame {t_i} in {w}.
+
+    z_i points from the virtual object's centre (the fingertips' centroid) out through
+    fingertip i — the direction in which the object pushes the finger in a squeeze, so that
+    ᵗf_z > 0 and (α, β) = (0, 0) for a pure squeeze; x_i is horizontal, y_i = z_i × x_i.
+    """
+    tips = np.asarray(fingertips, dtype=float)
+    c = tips.mean(axis=0)
+    out = np.empty((tips.shape[0], 3, 3))
+    for i, p in enumerate(tips):
+        z = p - c
+        nz = np.linalg.norm(z)
+        z = z / nz if nz > 1e-9 else np.array([0.0, 0.0, 1.0])
+        x = np.cross([0.0, 0.0, 1.0], z)
+        if np.linalg.norm(x) < 1e-9:
+            x = np.array([1.0, 0.0, 0.0])
+        x = x / np.linalg.norm(x)
+        y = np.cross(z, x)
+        out[i] = np.column_stack([x, y, z])
+    return out
+
+
+
+
+
+
+def pad_offset(force_n: float, offset_m: float, ramp_n: float) -> float:
+    """Extra platform travel [m] to reach the pad, ramped in over ``ramp_n`` of rendered force."""
+    if not force_n > 0:
+        return 0.0
+    return offset_m * min(1.0, force_n / ramp_n)
+
+
+@dataclass
+class OperatorWatch:
+    """Operator watchdog state: frozen, counts of freezes, frozen time, last fresh sample."""
+
+    frozen: bool = True  # until the first fresh, tracked sample
+    freezes: int = 0
+    frozen_time: float = 0.0
+    last_seq: int | None = None
+
+
+def operator_status(watch: OperatorWatch, sample: OperatorSample | None, now: float,
+                    timeout: float, dt: float) -> tuple[OperatorWatch, bool]:
+    """Advance the watchdog by one operator period ``dt`` [s] at ``now`` (the source's clock).
+
+    Returns (new watch, fresh) where fresh says the sample is usable (not stale, all tracked).
+    A transition fresh → not fresh counts one freeze.
+    """
+    bad = is_stale(sample, now, timeout) or not sample.valid  # type: ignore[union-attr]
+    w = OperatorWatch(watch.frozen, watch.freezes, watch.frozen_time, watch.last_seq)
+    if bad:
+        if not w.frozen:
+            w.freezes += 1
+        w.frozen = True
+        w.frozen_time += dt
+    else:
+        w.frozen = False
+        w.last_seq = sample.seq  # type: ignore[union-attr]
+    return w, not bad
