@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 from host.experiments.iv import run_pick_and_place
+from host.operators.dropout import OperatorDropout
 from host.operators.scripted import PhaseDurations
 from host.recording.recorder import read_recording
-from host.session.loop import OperatorDropout
 
 DROPOUT = (4.0, 4.4)  # operator samples stop [s, session time]
 KILL_AT = 4.8  # the index device is killed [s, session time]

@@ -114,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
             return 2
         return int(mod.run(args) or 0)
 
-    from host.experiments.runner import ExperimentConfig, run_experiment
+    from host.experiments.config import ExperimentConfig
+    from host.experiments.runner import run_experiment
 
     cfg = ExperimentConfig(
         name=args.name, n_robots=args.robots, seed=args.seed, noise=not args.no_noise,

@@ -289,7 +289,8 @@ def _run_session(args: argparse.Namespace, operator: Any, clients: dict[str, Any
     from host.cli.common import open_view
     from host.experiments.iv import TABLE_SIZE
     from host.recording.process import RecorderProcess
-    from host.session.loop import SessionConfig, TeleopSession
+    from host.session.config import SessionConfig
+    from host.session.loop import TeleopSession
     from sim.team.mujoco_team import MujocoTeam
     from sim.team.scene import SceneConfig, build_scene
 

@@ -1,6 +1,7 @@
-"""Low-pass filters and fades of the session, pure numerics: a digital Butterworth as
-second-order sections (the operator's tremor is 8–12 Hz, so the fingertip velocities are
-low-passed at 2 Hz), a first-order low-pass, a linear fade, and a first-order hold."""
+"""Low-pass filters of the session, pure numerics: a digital Butterworth as second-order
+sections (the operator's tremor is 8–12 Hz, so the fingertip velocities are low-passed at
+2 Hz), and a first-order hold. (The load feed-forward's low-pass and fade are
+``host.controller.grasp.LoadCompensation``.)"""
 
 from __future__ import annotations
 
@@ -8,9 +9,7 @@ import math
 
 import numpy as np
 
-__all__ = ["butter_sos", "sos_step", "Butterworth", "load_filter_step", "ramp_step",
-           "first_order_hold"]
-
+__all__ = ["butter_sos", "sos_step", "Butterworth", "first_order_hold"]
 
 
 def butter_sos(order: int, cutoff_hz: float, fs_hz: float) -> np.ndarray:
@@ -71,14 +70,3 @@ class Butterworth:
 def first_order_hold(v: np.ndarray, a: np.ndarray, dt_since: float, horizon: float) -> np.ndarray:
     """v + a·τ with τ = clip(dt_since, 0, horizon): the commanded velocity between samples."""
     return v + a * min(max(dt_since, 0.0), horizon)
-
-def load_filter_step(y: np.ndarray, x: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:
-    """One step of a first-order low-pass y ← y + (x − y)(1 − e^(−2π f_c dt))."""
-    a = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)
-    return y + (np.asarray(x, dtype=float) - y) * a
-
-def ramp_step(w: float, target: float, step: float) -> float:
-    """Move w toward target by at most step (a linear fade)."""
-    if w < target:
-        return min(target, w + step)
-    return max(target, w - step)

@@ -225,14 +225,18 @@ class LoadCompensation:
     impedance sag by m g / k_c (1 cm for 0.5 kg at k_c = 500 N/m, 16 cm for 8 kg) and the team
     does not take it where it is sent. A real LWR compensates a configured or identified
     payload; this does it from the measured (tared) wrist wrenches mapped to the object frame,
-    h_c^m = Wᵀ h^m: a first-order low-pass of ``cutoff_hz`` while armed, faded in over
-    ``ramp_s``; :meth:`freeze` then holds the estimate (a payload identified once, so that the
-    sensor noise adds a constant, not a velocity error). The caller adds M_c⁻¹ h_ff to the
-    desired acceleration that (20) feeds forward as M_c v̇_c^d.
+    h_c^m = Wᵀ h^m: a first-order low-pass of ``cutoff_hz`` while armed (always, with
+    ``track_unarmed``: the estimate is then current when it is armed), faded in over
+    ``ramp_s`` once armed and out once disarmed; :meth:`freeze` then holds the estimate (a
+    payload identified once, so that the sensor noise adds a constant, not a velocity error).
+    The caller (``host.controller.tick.ControlTick``) adds M_c⁻¹ h_ff to the desired
+    acceleration that (20) feeds forward as M_c v̇_c^d.
     """
 
-    def __init__(self, cutoff_hz: float = 2.0, ramp_s: float = 0.2) -> None:
+    def __init__(self, cutoff_hz: float = 2.0, ramp_s: float = 0.2, *,
+                 track_unarmed: bool = False) -> None:
         self.cutoff_hz, self.ramp_s = cutoff_hz, ramp_s
+        self.track_unarmed = track_unarmed
         self.h = np.zeros(6)
         self.w = 0.0
         self.armed = False
@@ -241,14 +245,23 @@ class LoadCompensation:
     def arm(self) -> None:
         self.armed = True
 
+    def disarm(self) -> None:
+        """Fade the feed-forward out (the estimate goes on with ``track_unarmed``)."""
+        self.armed = False
+
     def freeze(self) -> None:
         """Hold the current estimate from now on."""
         self.frozen = True
 
+    @property
+    def h_ff(self) -> np.ndarray:
+        """The feed-forward now, −w LP(h_c^m) (6,) [N; N m]."""
+        return -self.w * self.h
+
     def step(self, h_c_m: np.ndarray, dt: float) -> np.ndarray | None:
         """One period: update the estimate from h_c^m (6,) [N; N m]; returns h_ff (6,) or None
         while it is not (yet) applied."""
-        if self.armed and not self.frozen:
+        if (self.armed or self.track_unarmed) and not self.frozen:
             a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * dt)
             self.h = self.h + a * (np.asarray(h_c_m, dtype=float) - self.h)
         target = 1.0 if self.armed else 0.0

@@ -114,7 +114,7 @@ def run_pick_and_place(n_robots: int = 2, out_dir: Path = Path("out/experiments"
     from host.experiments import session_report
     from host.operators.scripted import ScriptedOperator, ScriptedParams
     from host.recording.recorder import read_recording
-    from host.session.loop import SessionConfig
+    from host.session.config import SessionConfig
     from sim.team.mujoco_team import MujocoTeam, SensorNoise
     from sim.team.scene import SceneConfig, build_scene
 

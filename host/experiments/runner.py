@@ -56,7 +56,6 @@ latch (for N = 2, the y axis: the paper's Fig. 8).
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import os
@@ -68,36 +67,24 @@ import mujoco
 import numpy as np
 
 from host.controller import quaternion as quat
-from host.controller.team_controller import (
-    ControlOutput,
-    FrictionCompensation,
+from host.controller.friction import FrictionCompensation
+from host.controller.grasp import (
     LoadCompensation,
-    ReferenceIntegrator,
     SqueezeSensing,
-    SubtaskReference,
-    TeamController,
     closing_pattern,
-    squeeze_moments,
-    squeeze_pattern,
     squeeze_set_point,
 )
+from host.controller.reference import ReferenceIntegrator
+from host.controller.team_controller import ControlOutput, TeamController
+from host.controller.tick import ControlTick
 from host.experiments import figures
-from host.experiments.config import (  # the configuration, re-exported for the runner's users
+from host.experiments.config import (
     A_I,
-    EXPERIMENTS,
     F_I,
-    FT_NOISE,
-    GOALS,
-    PAD_MIN_FORCE,
-    PAD_SHARE_MIN,
-    PAPER,
     PHASE_MOVE,
     PHASE_WINDOW,
-    SQUEEZE_TOL,
     TARGET_TOL_M,
     TARGET_TOL_RAD,
-    TOTAL_SQUEEZE,
-    WINDOWS,
     ExperimentConfig,
     ExperimentError,
     min_jerk,
@@ -106,8 +93,10 @@ from host.experiments.config import (  # the configuration, re-exported for the 
     profile_iii_manip,
 )
 from host.experiments.judge import failures, figure_series, goal_check, measure
+from host.team.interface import TeamObservation
+from sim.team.backend import MujocoTeamConfig, open_team
 from sim.team.mujoco_team import MujocoTeam, SensorNoise
-from sim.team.scene import SceneConfig, build_scene
+from sim.team.scene import SceneConfig
 
 log = logging.getLogger(__name__)
 
@@ -132,22 +121,26 @@ class _Run:
     def __init__(self, cfg: ExperimentConfig, gap: float,
                  progress: Callable[[float], None] | None, total_time: float) -> None:
         self.cfg = cfg
-        scene = build_scene(SceneConfig(n_robots=cfg.n_robots, object_mass=cfg.object_mass,
-                                        timestep=cfg.timestep, gap=gap, arm=cfg.arm,
-                                        object_shape=cfg.object_shape))
         noise = cfg.ft_noise if cfg.noise else SensorNoise.off()
-        self.team = MujocoTeam(scene, control_dt=1e-3, noise=noise, seed=cfg.seed)
+        self.team = open_team(MujocoTeamConfig(
+            scene=SceneConfig(n_robots=cfg.n_robots, object_mass=cfg.object_mass,
+                              timestep=cfg.timestep, gap=gap, arm=cfg.arm,
+                              object_shape=cfg.object_shape),
+            control_dt=1e-3, noise=noise, seed=cfg.seed))
         self.dt = self.team.dt
         fi = cfg.friction_identified
         self.ctl = TeamController(cfg.n_robots, cfg.gains, FrictionCompensation(
             coulomb=fi * cfg.arm.frictionloss, viscous=fi * cfg.arm.damping))
-        self.obs = self.team.observe()
-        self.ref0 = self.ctl.latch(self.obs)
-        self.integ: ReferenceIntegrator = self.ctl.integrator(self.ref0)
-        self.out: ControlOutput | None = None
-        R = quat.to_matrix(self.obs.quat)  # (N, 3, 3)
+        obs = self.team.observe()
+        self.ref0 = self.ctl.latch(obs)
+        self.load = LoadCompensation(cfg.load_cutoff_hz) if cfg.load_compensation else None
+        #: the one control tick (host.controller.tick), as the session runs it
+        self.ctick = ControlTick(self.team, self.ctl, self.ctl.integrator(self.ref0), obs,
+                                 self.load)
+        self.integ: ReferenceIntegrator = self.ctick.integrator
+        R = quat.to_matrix(obs.quat)  # (N, 3, 3)
         self.n_hat = R[:, :, 2].copy()  # tool z = inward normals at home (N, 3)
-        p = self.obs.p
+        p = obs.p
         d = p[:-1] - p[1:]
         self.u_pair = d / np.linalg.norm(d, axis=1, keepdims=True)  # (N−1, 3)
         self.rec = _Recorder()
@@ -156,34 +149,32 @@ class _Run:
         self.k = 0
         self.obj_rel: np.ndarray | None = None  # object centre in the cooperative frame
         self.sense = SqueezeSensing(cfg.n_robots, self.dt, threshold=cfg.contact_force)
-        self.h_bias = np.zeros((cfg.n_robots, 6))  # wrist F/T tare, subtracted from h_m
-        self.load = LoadCompensation(cfg.load_cutoff_hz) if cfg.load_compensation else None
         self.sensed = np.zeros(cfg.n_robots)  # tared, filtered squeeze of each pad [N]
         self.contact_true: bool | None = None  # did a pad touch when contact was detected
         self.rec_phase: int | None = None  # record every tick with this phase once set
         self.t_window0 = 0.0  # start of the paper's window (t = 0 of the series) [s]
         self.grasp0: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.viewer = _open_viewer(self.team) if cfg.viewer else None
-        m = self.team.model
-        self._lim = np.array([[m.jnt_range[m.joint(f"{pre}A{k + 1}").id] for k in range(7)]
-                              for pre in scene.prefixes])  # (N, 7, 2) [rad]
+        self.limits = self.team.limits()
+
+    @property
+    def obs(self) -> TeamObservation:
+        """The newest observation (wrist tare applied): what the next tick's law reads."""
+        return self.ctick.obs
+
+    @property
+    def out(self) -> ControlOutput | None:
+        return self.ctick.out
+
+    @property
+    def h_bias(self) -> np.ndarray:
+        """The wrist F/T tare subtracted from h^m (N, 6) [N; N m]."""
+        return self.ctick.h_bias
 
     # one control period
     def tick(self, v_c_d: np.ndarray | None = None, dv_c_d: np.ndarray | None = None,
              v_r_d: np.ndarray | None = None) -> ControlOutput:
-        ref = self.integ.step(self.dt, v_c_d, v_r_d, dv_c_d)
-        a_ff = None
-        if self.load is not None and self.out is not None:
-            h_ff = self.load.step(self.out.h_c_m, self.dt)
-            if h_ff is not None:  # M_c⁻¹ h_ff on top of v̇_c^d: (20) then adds exactly h_ff
-                a_ff = np.linalg.solve(self.out.M_c, h_ff)
-                ref.dv_c_d = ref.dv_c_d + a_ff
-        self.out = self.ctl.step(self.obs, ref)
-        if a_ff is not None:
-            ref.dv_c_d = ref.dv_c_d - a_ff
-        self.team.apply(self.out.tau)
-        self.team.step()
-        self.obs = self._observe()
+        out = self.ctick.step(v_c_d=v_c_d, dv_c_d=dv_c_d, v_r_d=v_r_d).out
         self.sensed = self.sense.update(self.squeeze())
         self.k += 1
         if self.rec_phase is not None:
@@ -192,14 +183,7 @@ class _Run:
             self.progress(min(self.k / self.total_steps, 1.0))
         if self.viewer is not None and self.k % 20 == 0:
             self.viewer.sync()
-        return self.out
-
-    def _observe(self):
-        """The team's observation with the wrist F/T tare applied (what the controller reads)."""
-        obs = self.team.observe()
-        if np.any(self.h_bias):
-            obs = dataclasses.replace(obs, h_m=obs.h_m - self.h_bias)
-        return obs
+        return out
 
     def squeeze(self) -> np.ndarray:
         """Measured squeeze of each pad along its normal, −h_m,i · n̂_i [N] (N,)."""
@@ -258,8 +242,7 @@ class _Run:
             squeeze=float(np.mean(self.sensed)), pad_force=self.team.pad_contact_forces(),
             obj_z=p_o[2], obj_offset=self.object_offset(),
             on_support=self.team.object_on_support(), v_obj=self.team.object_velocity(),
-            margin=float(np.min(np.minimum(self.obs.q - self._lim[:, :, 0],
-                                           self._lim[:, :, 1] - self.obs.q))),
+            margin=self.limits.margin(self.obs.q),
         )
 
     def close(self) -> None:
@@ -304,7 +287,7 @@ def _tare(run: _Run) -> None:
         run.tick()
         h.append(run.obs.h_m.copy())
     hs = np.asarray(h)  # (n, N, 6)
-    run.h_bias = run.h_bias + hs.mean(axis=0)
+    run.ctick.h_bias = run.h_bias + hs.mean(axis=0)
     z = _tool_z(run.obs.quat)
     for x in hs - hs.mean(axis=0):
         run.sense.tare_sample(-np.einsum("ni,ni->n", x[:, :3], z))
@@ -525,8 +508,4 @@ def _run_iii(run: _Run) -> None:
     run.rec_phase = None
 
 
-__all__ = ["ExperimentConfig", "ExperimentError", "run_experiment", "goal_check", "failures",
-           "PAPER", "WINDOWS", "GOALS", "EXPERIMENTS", "FT_NOISE", "PAD_MIN_FORCE",
-           "PAD_SHARE_MIN", "SQUEEZE_TOL", "TARGET_TOL_M", "TARGET_TOL_RAD", "TOTAL_SQUEEZE",
-           "profile_i", "profile_ii", "profile_iii_manip", "min_jerk", "closing_pattern",
-           "squeeze_pattern", "squeeze_moments", "SubtaskReference", "SensorNoise"]
+__all__ = ["run_experiment"]

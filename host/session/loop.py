@@ -13,18 +13,12 @@ t):
   feed the FSR forces back to the operator, the backward mapping (31)–(32) of the latest
   measured internal wrench, the thimble mapping (α, β, d) and one command per thimble.
 
-Pacing: with ``realtime`` the loop sleeps so that t follows the wall clock. A lag of up to
-``jitter_s`` (one operator period, 10 ms) is jitter: the next periods run without sleeping
-until t has caught up. When the machine stalls the loop longer (a busy host), t falls behind
-and the session goes on at the wall clock's rate from where it is — it does not run faster
-than real time to make up a stall, because the thimbles regulate in wall time and a session
-catching up would see their response (and the operator's feedback) slowed by the catch-up
-factor. The stalls are reported (``max_lag_s``: the longest lag, ``stalled_s``: the time not
-made up, ``late_ticks``: stalls above 50 ms), and ``loop_busy`` says how much of each operator
-period the loop worked (p50 / p99 / max [ms], ``duty`` the mean share: above 1 this machine
-cannot keep real time); without ``realtime`` the loop runs as fast as it can. The objects that
-exist when the loop starts are frozen out of the garbage collector's passes until it ends
-(``gc.freeze``): a full pass over them stalled the loop for ≈ 50 ms.
+Pacing (host.session.pacing): with ``realtime`` the loop sleeps so that t follows the wall
+clock; a lag of up to ``jitter_s`` is made up, a longer one is a stall, not made up, and
+reported (``stalled_s``, ``longest_stall_s``, ``late_ticks``, ``loop_busy``); without
+``realtime`` the loop runs as fast as it can. The objects that exist when the loop starts are
+frozen out of the garbage collector's passes until it ends (``gc.freeze``): a full pass over
+them stalled the loop for ≈ 50 ms.
 
 Safety (docs/device.md, docs/session.md): operator stale or untracked → the object reference is
 frozen (v_c^d = 0, v_r^d = 0: the grasp is kept) until fresh input returns (the velocity estimate
@@ -72,77 +66,57 @@ the platform travels ``pad_offset_m`` before it touches the finger pad, so the s
 it to d once a force is rendered (ramped in over ``pad_offset_ramp_n`` of rendered internal
 force) — the per-finger calibration the paper does with the FSR (Fig. 5 caption).
 
-Thimble commands are kept alive across loop stalls up to ``keepalive_s`` (a thread re-sends
-each thimble's last command; host.session.keepalive), so a busy host does not make the
-devices retract mid-grasp; a loop that hangs longer, or a host that dies, still lets them go
-SAFE.
+Thimble commands are kept alive across loop stalls up to ``keepalive_s`` (50 ms, at most twice
+the devices' watchdog: a thread re-sends each thimble's last command; host.session.keepalive),
+so a short hiccup of the host does not retract the platforms mid-grasp, while a loop that
+hangs, or a host that dies, lets them go SAFE within 150 ms. What the devices did is counted
+from every State they publish (host.session.ledger, on the link's receive thread), stalls
+included: ``device_safe_s`` is the longest time any thimble spent in SAFE or FAULT after it
+first went ACTIVE, by the device's own clock.
 
 Hand rotation: when the operator source tracks a hand frame, its angular velocity (finite
 differences of the frame's orientation, low-passed like the fingertip velocities) is ω_vo of
 (26) and drives the cooperative rotation (29); without a hand frame ω_vo is the fingertips'
 least-squares rotation.
 
-The pure per-tick work is in small functions (host.session.steps, tested in
-tests/controller/test_session_units.py); the three ticks are host.session.operator_tick,
-host.session.thimble_tick and host.session.control_tick, over the state declared
-in host.session.state; :class:`TeleopSession` is the loop around them. Everything
-is recorded into one MCAP file (docs/session.md lists the channels and fields).
+The session is composed of parts with explicit inputs and outputs: the operator period
+(host.session.operator_part: OperatorInputs → OperatorReport), the control period
+(host.session.control_part: SubtaskCommand → ControlSample, over the one control tick of
+host.controller.tick), the thimble period (host.session.thimble_part: ThimbleInputs →
+ThimbleReport) and the recording (host.session.record, which takes their reports);
+:class:`TeleopSession` wires them, paces them and sums them up. The pure per-tick work is in
+small functions (host.session.steps). Everything is recorded into one MCAP file
+(docs/session.md lists the channels and fields).
 """
-
 from __future__ import annotations
 
 import gc
 import logging
 import math
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from host.controller import quaternion as quat
-from host.controller.filters import (
-    Butterworth,
-    butter_sos,
-    first_order_hold,
-    load_filter_step,
-    ramp_step,
-    sos_step,
-)
-from host.controller.grasp import MomentPreload
+from host.bridge.client import ThimbleClient
 from host.controller.team_controller import TeamController
-from host.operators.base import OperatorSource, SteppedSource
-from host.operators.dropout import OperatorDropout
-from host.session.control_tick import ControlTick
-from host.session.operator_tick import OperatorTick
-from host.session.state import LOGGER, SessionConfig, _mapping
-from host.session.steps import (
-    OperatorWatch,
-    busy_figures,
-    engage_update,
-    finger_velocities,
-    operator_status,
-    pace,
-    pad_offset,
-    squeeze_forces,
-    thimble_frames,
-)
-from host.session.thimble_tick import ThimbleTick
+from host.operators.base import FeedbackSink, OperatorSource
+from host.session.config import SessionConfig
+from host.session.control_part import ControlPart, ControlSample
+from host.session.events import EventLog, EventSink
+from host.session.keepalive import CommandKeeper
+from host.session.latch import GraspLatch
+from host.session.ledger import StateLedger
+from host.session.operator_part import OperatorInputs, OperatorPart
+from host.session.pacing import Pacer
+from host.session.record import SessionRecording
+from host.session.thimble_part import ThimbleInputs, ThimblePart
 from host.team.interface import EvaluatedTeam, RobotTeam
 
-log = logging.getLogger(LOGGER)
+log = logging.getLogger(__name__)
 
-__all__ = [
-    "SessionConfig", "TeleopSession", "Butterworth", "butter_sos", "sos_step",
-    "finger_velocities", "engage_update", "squeeze_forces", "first_order_hold",
-    "thimble_frames", "pad_offset", "OperatorWatch", "operator_status", "OperatorDropout",
-    "Progress", "load_filter_step", "ramp_step",
-]
-
-
-
-# ------------------------------------------------------------------------------ the session
+__all__ = ["TeleopSession", "Progress"]
 
 
 @dataclass
@@ -160,11 +134,11 @@ class Progress:
     feedback_lost: dict[str, bool]
 
 
-class TeleopSession(OperatorTick, ThimbleTick, ControlTick):
+class TeleopSession:
     """Operator source + robot team + thimble clients, paced, watched and recorded.
 
     Args:
-        team: the robot team (``RobotTeam``; a ``MujocoTeam`` adds evaluation channels).
+        team: the robot team (``RobotTeam``; an ``EvaluatedTeam`` adds evaluation channels).
         operator: an operator source (started by the session if not yet started). A source
             with ``step(t)`` (the scripted operator with ``threaded=False``, or a dropout
             wrapper) is stepped on the session clock and watched on it; others are read with
@@ -172,279 +146,228 @@ class TeleopSession(OperatorTick, ThimbleTick, ControlTick):
         thimbles: {name: ThimbleClient}; the name matches an operator fingertip name
             ("thumb", "index"), else thimbles are assigned to fingertips in order.
         config: rates, filters, watchdogs.
-        recorder: a ``host.recording.recorder.Recorder`` (optional).
+        recorder: a recorder (``host.recording``; optional).
         progress: called with a :class:`Progress` about ``progress_hz`` times per second.
+        events: called with every event (session time [s], kind, details).
     """
 
     def __init__(self, team: RobotTeam, operator: OperatorSource,
-                 thimbles: Mapping[str, Any] | None = None, config: SessionConfig | None = None,
-                 *, recorder: Any = None, progress: Callable[[Progress], None] | None = None,
-                 events: Callable[[float, str, dict], None] | None = None) -> None:
+                 thimbles: Mapping[str, ThimbleClient] | None = None,
+                 config: SessionConfig | None = None, *, recorder: Any = None,
+                 progress: Callable[[Progress], None] | None = None,
+                 events: EventSink | None = None) -> None:
         self.cfg = config or SessionConfig()
         if abs(team.dt - self.cfg.control_dt) > 1e-12:
             raise ValueError(f"team.dt = {team.dt} s but SessionConfig.control_dt = "
                              f"{self.cfg.control_dt} s; allowed: equal")
         self.team = team
-        self.operator = operator
-        self.recorder = recorder
+        self.source = operator
+        self.items = list((thimbles or {}).items())
+        self.n = team.n_robots
+        self.controller = TeamController(self.n, self.cfg.gains)
+        self.recording = SessionRecording(recorder, team) if recorder is not None else None
         self.progress = progress
-        self.on_event = events
-        self._stepped = isinstance(operator, SteppedSource)
-        self._thimble_items = list((thimbles or {}).items())
-        n = team.n_robots
-        self.n = n
-        self.ctl = TeamController(n, self.cfg.gains)
+        self.events = EventLog(events)
+        if self.recording is not None:
+            self.events.add_sink(self.recording.event)
         self.summary: dict[str, Any] = {}
-        self.events: list[tuple[float, str, dict]] = []
         self._stop = False
+        self.keeper: CommandKeeper | None = None
+        if self.cfg.realtime and self.cfg.keepalive_s > 0 and self.items:
+            self.keeper = CommandKeeper(max_age_s=self.cfg.keepalive_s)
+        self.ledgers: dict[str, StateLedger] = {}
 
     def request_stop(self) -> None:
         """Ask the loop to finish after the current tick (thread-safe)."""
         self._stop = True
 
-
     # -------------------------------------------------------------- setup
-    def _setup(self) -> None:
-        self._latch_grasp()
-        self._reset_state()
-        self.thimble_limits = self._query_limits()
-        if self.recorder is not None:
-            self._record_info()
-
-    def _latch_grasp(self) -> None:
-        """The grasp as the team holds it now: the reference, the pads' normals, the preload."""
+    def setup(self) -> None:
+        """Latch the grasp and build the parts (``run`` does this; tests may call it)."""
         cfg = self.cfg
-        obs = self.team.observe()
-        self._obs = obs
-        ref = self.ctl.latch(obs)
-        self.integ = self.ctl.integrator(ref)
-        R = quat.to_matrix(obs.quat)  # (N, 3, 3)
-        self.normals = R[:, :, 2].copy()  # inward normals n̂_i at latch (tool z)  # (N, 3)
-        # N >= 3: the squeeze's pad moments cancelled on q_r^d (host.controller.grasp)
-        self._preload = MomentPreload(obs.quat, self.normals, cfg.gains.kappa_r)
-        self.p_latch = np.array(obs.p, dtype=float)  # (N, 3)
-        self.r_o = float(np.mean(np.linalg.norm(obs.p - obs.p.mean(axis=0), axis=1)))
-        self.n_out = _mapping().normals(self.p_latch, self.p_latch.mean(axis=0))  # outward
-
-    def _reset_state(self) -> None:
-        """Every tick's state at its start (host.session.state lists them)."""
-        cfg = self.cfg
-        obs = self._obs
-        self._sigma = math.nan
-        self.s_d = cfg.s_d
-        self.watch = OperatorWatch()
-        self.engaged = False
-        self.prev_sample = None
-        fs = cfg.operator_rate_hz
-        self._lp_c = None
-        self._lp_r = None
-        self._fs = fs
-        self.v_c_cmd = np.zeros(6)
-        self.a_c_cmd = np.zeros(6)
-        self.v_r_cmd = np.zeros((self.n - 1, 6))
-        self.t_cmd = 0.0
-        self._v_c_f_prev = None
-        self._out = None
-        self.thimbles = []
-        self._fb_forces = {}
-        self._t0_obs = obs.t
-        self._evaluated = isinstance(self.team, EvaluatedTeam)
-        self._obj0 = self._object_pose()[0] if self._evaluated else None
-        self._squeeze = 0.0
-        self._below = 0.0
-        self._h_load = np.zeros(6)
-        self._load_w = 0.0
-        self._load_armed = False
-        self._lag_max = 0.0
-        self._stalled = 0.0
-        self._late_ticks = 0
-        self._busy = []
-        self._busy_t0 = math.nan
-        self._n_cmd_sent = 0
-        self._n_states = 0
-        self._phase = ""
-        self._sigma_src = None  # load-free σ at the robots: none before the first tick
-        self._sigma_val = None
-        self._closing = 1.0  # current scale of the closing command
-        self._sig_f = math.nan  # σ low-passed at the operator rate [N]
-        self._sig_rate = 0.0  # dσ/dt, low-passed [N/s]
-        self._saturated_time = 0.0
-        self._saturated_now = False
-        self._sat_run = 0
-        self._keeper = None
-        if cfg.realtime and cfg.keepalive_s > 0 and self._thimble_items:
-            from host.session.keepalive import CommandKeeper
-
-            self._keeper = CommandKeeper(max_age_s=cfg.keepalive_s)
-        self._device_safe_time = 0.0
-        self._grasp_time_th = 0.0
-        self._governed_time = 0.0
-        self._prev_hand = None
-        self._lp_w = None
-
-    def _record_info(self) -> None:
-        cfg = self.cfg
-        disp = getattr(self.operator, "planned_displacement", None)
-        self.recorder.write("/session/info", 0.0, {
-            "n_robots": self.n, "operator": self.operator.describe(),
-            "thimbles": {name: int(c.device_id) for name, c in self._thimble_items},
-            "planned_displacement": None if disp is None else np.asarray(disp, float),
-            "normals_inward": self.normals, "p_latch": self.p_latch, "r_o": self.r_o,
-            "config": {k: v for k, v in cfg.__dict__.items() if k != "gains"},
-            "gains": cfg.gains.__dict__,
-            "object_start": None if self._obj0 is None else self._obj0})
+        self.latch = GraspLatch.take(self.team.observe(), self.controller)
+        self.control = ControlPart(self.team, self.controller, self.latch, cfg, self.events)
+        self.operator = OperatorPart(self.source, cfg, self.latch, self.events)
+        self.thimbles = ThimblePart(self.items, cfg, self.latch.n_out, self.events,
+                                    self.keeper)
+        self.thimbles.query_limits()
+        for name, client in self.items:
+            ledger = StateLedger(name, sink=None if self.recording is None
+                                 else self.recording.device_sink(name))
+            ledger.attach(client.link)
+            self.ledgers[name] = ledger
+        evaluated = self.team if isinstance(self.team, EvaluatedTeam) else None
+        self._obj0 = None if evaluated is None else evaluated.object_pose()[0]
+        if self.recording is not None:
+            self.recording.info(
+                latch=self.latch, operator=self.source,
+                thimbles={name: int(c.device_id) for name, c in self.items},
+                config={k: v for k, v in cfg.__dict__.items() if k != "gains"},
+                gains=cfg.gains.__dict__, object_start=self._obj0)
 
     # -------------------------------------------------------------- the loop
     def run(self) -> dict[str, Any]:
         """Run until the end condition; returns (and keeps in ``summary``) the summary dict."""
         cfg = self.cfg
-        self.operator.start()
-        self._setup()
-        self._start_clock()
-        k = 0
-        t = 0.0
+        self.source.start()
+        self.setup()
+        div_op = cfg.divider(cfg.operator_rate_hz)
+        div_th = cfg.divider(cfg.thimble_rate_hz)
+        div_rec = cfg.divider(cfg.record_hz)
+        self.pacer = Pacer(div_op * cfg.control_dt, realtime=cfg.realtime,
+                           jitter_s=cfg.jitter_s)
+        # what exists now (the team, the model, the clients) is kept out of the collector's
+        # full passes, which otherwise stall the loop for ≈ 50 ms now and then
+        gc.collect()
+        gc.freeze()
+        self.pacer.start()
+        if self.keeper is not None:
+            self.keeper.start()
+        last_prog = -math.inf
+        done_at: float | None = None
+        k, t = 0, 0.0
         try:
             while not self._stop:
                 t = k * cfg.control_dt
-                self._tick(k, t)
+                if k % div_op == 0:
+                    self._operator_period(t)
+                if k % div_th == 0 and self.items:
+                    self._thimble_period(t)
+                c = self.control.tick(t)
+                if self.recording is not None and k % div_rec == 0:
+                    self._record_control(t, c)
                 k += 1
-                if self._finished(t):
+                done_at = self._done_at(t, done_at)
+                if self._finished(t, done_at):
                     break
-                if k % self._div_op == 0:  # pacing (at the operator rate)
-                    self._pace(t)
+                if k % div_op == 0:
+                    self.pacer.period_end(t)
+                    wall = self.pacer.wall()
+                    if self.progress is not None and wall - last_prog >= 1.0 / cfg.progress_hz:
+                        last_prog = wall
+                        self.progress(self._progress(t, wall))
         finally:
             self._finish(t)
         return self.summary
 
-    def _start_clock(self) -> None:
-        """The ticks' dividers of the control rate, the wall clock's origin, the keep-alive."""
-        cfg = self.cfg
-        self._div_op = cfg.divider(cfg.operator_rate_hz)
-        self._div_th = cfg.divider(cfg.thimble_rate_hz)
-        self._div_rec = cfg.divider(cfg.record_hz)
-        # what exists now (the team, the model, the clients) is kept out of the collector's
-        # full passes, which otherwise stall the loop for ≈ 50 ms now and then; _finish
-        # unfreezes
-        gc.collect()
-        gc.freeze()
-        self._wall0 = time.perf_counter()
-        self._busy_t0 = self._wall0
-        self._pace0 = self._wall0  # the pacing origin: moved on by stalls (module doc)
-        if self._keeper is not None:
-            self._keeper.start()
-        self._last_prog = -1.0
-        self._done_at: float | None = None
+    def _operator_period(self, t: float) -> None:
+        op, ctl, th = self.operator, self.control, self.thimbles
+        rep = op.tick(t, OperatorInputs(engaged=ctl.engaged, sigma_lf=ctl.sigma_lf(),
+                                        sigma_max=th.sigma_max()))
+        if rep.sample is not None and not th.assigned and self.items:
+            th.assign(rep.sample)
+        rec = self.recording
+        if rec is not None and rep.new_sample and rep.sample is not None:
+            rec.operator_sample(t, rep.sample)
+        if rep.freeze:
+            ctl.freeze()
+        elif rep.resume:
+            ctl.resume()
+        if rep.command is not None:
+            ctl.set_command(rep.command)
+        if rec is not None and rep.record_command:
+            rec.command(t, ctl, op)
 
-    def _tick(self, k: int, t: float) -> None:
-        """Control step ``k`` at session time ``t``: the operator and thimble periods when
-        they fall on it, then the control period."""
-        if k % self._div_op == 0:
-            self._operator_tick(t)
-        if k % self._div_th == 0 and self._thimble_items:
-            if not self.thimbles:
-                self._thimbles_at_rest()
-            else:
-                self._thimble_tick(t)
-        self._control_tick(t, record=(k % self._div_rec == 0))
+    def _thimble_period(self, t: float) -> None:
+        th, ctl, op = self.thimbles, self.control, self.operator
+        if not th.assigned:
+            th.at_rest()
+            return
+        out = ctl.out
+        rep = th.tick(t, ThimbleInputs(
+            engaged=ctl.engaged, h_c_m=None if out is None else out.h_c_m,
+            h_r_m=None if out is None else out.h_r_m, sigma_lf=ctl.sigma_lf(),
+            tips=op.tips(), closing=op.closing))
+        src = self.source
+        if np.any(np.isfinite(rep.forces)) and isinstance(src, FeedbackSink):
+            src.feedback(rep.forces, t=t if op.stepped else None)
+        if self.recording is not None:
+            self.recording.thimbles(t, rep, op.closing)
 
-    def _finished(self, t: float) -> bool:
+    def _record_control(self, t: float, c: ControlSample) -> None:
+        assert self.recording is not None
+        self.recording.control(t, c, sigma=self.control.sigma_lf(),
+                               closing=self.operator.closing, load_ff=self.control.load_ff,
+                               phase=self.operator.phase, normals=self.latch.normals)
+
+    def _done_at(self, t: float, done_at: float | None) -> float | None:
+        """When the operator said it was done (None: not yet, or a fixed duration)."""
+        if self.cfg.duration_s is not None or done_at is not None:
+            return done_at
+        src = self.source
+        return t if getattr(src, "done", False) or getattr(src, "finished", False) else None
+
+    def _finished(self, t: float, done_at: float | None) -> bool:
         """The end conditions after the tick at ``t``: the duration, or the operator done and
         settled; and the hard stop."""
         cfg = self.cfg
-        if cfg.duration_s is not None:
-            if t >= cfg.duration_s:
-                return True
-        elif getattr(self.operator, "done", False) or \
-                getattr(self.operator, "finished", False):
-            self._done_at = t if self._done_at is None else self._done_at
-            if t - self._done_at >= cfg.settle_s:
-                return True
+        if cfg.duration_s is not None and t >= cfg.duration_s:
+            return True
+        if done_at is not None and t - done_at >= cfg.settle_s:
+            return True
         if t >= cfg.max_duration_s:
             log.warning("session reached max_duration_s = %g s", cfg.max_duration_s)
             return True
         return False
 
-    def _pace(self, t: float) -> None:
-        """With ``realtime``: sleep until the wall clock reaches ``t``, or count a stall and go
-        on from here (module doc); the progress callback at its rate."""
-        cfg = self.cfg
-        now_w = time.perf_counter()
-        self._busy.append(now_w - self._busy_t0)  # this period's work, sleep excluded
-        wall = now_w - self._wall0
-        lag = now_w - self._pace0 - t
-        if cfg.realtime:
-            sleep_s, stall_s = pace(lag, cfg.jitter_s)
-            if sleep_s > 0:
-                time.sleep(sleep_s)
-            else:
-                self._lag_max = max(self._lag_max, lag)
-            if stall_s > 0:  # go on at real-time rate from here (module doc)
-                self._stalled += stall_s
-                self._pace0 += stall_s
-                if stall_s > 0.05:
-                    self._late_ticks += 1
-        if self.progress is not None and wall - self._last_prog >= 1.0 / cfg.progress_hz:
-            self._last_prog = wall
-            self.progress(self._progress(t, wall))
-        self._busy_t0 = time.perf_counter()
-
     def _finish(self, t: float) -> None:
         """Stop the keep-alive; the summary, kept and recorded."""
         gc.unfreeze()
-        if self._keeper is not None:
-            self._keeper.stop()
-        wall = time.perf_counter() - self._wall0
+        if self.keeper is not None:
+            self.keeper.stop()
+        pacer = getattr(self, "pacer", None)
+        wall = pacer.wall() if pacer is not None else math.nan
+        if not hasattr(self, "control"):  # set-up failed: nothing ran
+            return
         self.summary = self._summary(t, wall)
-        if self.recorder is not None:
-            self.recorder.write("/session/summary", t, self.summary)
+        if self.recording is not None:
+            self.recording.summary(t, self.summary)
+
+    def _object_z(self) -> float:
+        if self._obj0 is None:
+            return math.nan
+        assert isinstance(self.team, EvaluatedTeam)
+        return float(self.team.object_pose()[0][2] - self._obj0[2])
 
     def _progress(self, t: float, wall: float) -> Progress:
-        dz = math.nan
-        if self._obj0 is not None:
-            dz = float(self._object_pose()[0][2] - self._obj0[2])
-        return Progress(t=t, wall=wall, phase=self._phase, squeeze_n=self._squeeze,
-                        finger_forces_n=dict(self._fb_forces), object_z=dz,
-                        engaged=self.engaged, frozen=self.watch.frozen,
-                        feedback_lost={th.name: th.lost for th in self.thimbles})
+        return Progress(t=t, wall=wall, phase=self.operator.phase,
+                        squeeze_n=self.control.squeeze_mean,
+                        finger_forces_n=dict(self.thimbles.forces), object_z=self._object_z(),
+                        engaged=self.control.engaged, frozen=self.operator.watch.frozen,
+                        feedback_lost={x.name: x.lost for x in self.thimbles.thimbles})
 
     def _summary(self, t: float, wall: float) -> dict[str, Any]:
-        th = {x.name: {"device_id": x.client.device_id, "feedback_lost_now": x.lost,
-                       "lost_events": x.lost_events, "lost_time_s": round(x.lost_time, 3),
-                       "ever_received": x.ever, "last_force_n": x.last_force,
-                       "force_max_n": x.force_max, "safe_s": round(x.safe_time, 3),
-                       "felt_force_error_max": x.felt_err_max}
-              for x in self.thimbles}
-        for x in self.thimbles:
-            try:
-                s = x.client.stats()
-                th[x.name].update(states_received=s.received, states_lost=s.lost,
-                                  commands_sent=s.commands_sent)
-            except Exception:  # noqa: BLE001
-                pass
+        th, op, cfg = self.thimbles, self.operator, self.cfg
+        per = th.summary()
+        device_safe = 0.0
+        for name, ledger in self.ledgers.items():
+            f = ledger.figures()
+            device_safe = max(device_safe, f.safe_s + f.fault_s)
+            per.setdefault(name, {}).update(
+                safe_s=round(f.safe_s + f.fault_s, 3), device=f.as_dict())
         out: dict[str, Any] = {
-            "t_end_s": round(t, 4), "wall_s": round(wall, 3),
-            "realtime": self.cfg.realtime,
+            "t_end_s": round(t, 4), "wall_s": round(wall, 3), "realtime": cfg.realtime,
             "realtime_factor": round(t / wall, 3) if wall > 0 else math.nan,
-            "max_lag_s": round(self._lag_max, 4), "late_ticks": self._late_ticks,
-            "stalled_s": round(self._stalled, 3),
-            "loop_busy": busy_figures(self._busy, self._div_op * self.cfg.control_dt),
-            "n_robots": self.n, "operator": self.operator.describe(),
-            "operator_freezes": self.watch.freezes,
-            "operator_frozen_time_s": round(self.watch.frozen_time, 3),
-            "feedback_lost": any(x.lost_events > 0 or x.lost for x in self.thimbles)
-            or (bool(self._thimble_items) and not self.thimbles),
-            "thimbles": th, "thimble_commands_sent": self._n_cmd_sent,
-            "s_d": self.s_d, "engaged_at_end": self.engaged,
-            "rendering": self.cfg.rendering,
-            "commands_kept_alive": 0 if self._keeper is None else self._keeper.resent,
-            "device_safe_s": round(self._device_safe_time, 3),
-            "rendering_saturated_s": round(self._saturated_time, 3),
-            "felt_force_error_max": max((x.felt_err_max for x in self.thimbles), default=0.0),
-            "events": [{"t": round(a, 4), "kind": b, **c} for a, b, c in self.events][:200],
+            **self.pacer.figures(),
+            "n_robots": self.n, "operator": self.source.describe(),
+            "operator_freezes": op.watch.freezes,
+            "operator_frozen_time_s": round(op.watch.frozen_time, 3),
+            "feedback_lost": any(x.lost_events > 0 or x.lost for x in th.thimbles)
+            or (bool(self.items) and not th.assigned),
+            "thimbles": per, "thimble_commands_sent": th.commands_sent,
+            "s_d": op.s_d, "engaged_at_end": self.control.engaged,
+            "rendering": cfg.rendering,
+            "commands_kept_alive": 0 if self.keeper is None else self.keeper.resent,
+            "device_safe_s": round(device_safe, 3),
+            "device_safe_s_loop": round(max((x.safe_time for x in th.thimbles), default=0.0),
+                                        3),
+            "rendering_saturated_s": round(th.saturated_time, 3),
+            "felt_force_error_max": max((x.felt_err_max for x in th.thimbles), default=0.0),
+            "events": self.events.as_list(),
         }
         if self._obj0 is not None:
-            p, _ = self._object_pose()
+            assert isinstance(self.team, EvaluatedTeam)
+            p, _ = self.team.object_pose()
             out["object_displacement_m"] = (p - self._obj0).tolist()
-        if isinstance(self.team, EvaluatedTeam):
             out["torque_clips"] = int(self.team.clip_count)
         return out

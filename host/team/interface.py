@@ -5,11 +5,13 @@ Everything is in the world frame {w} and in SI units. Twists and wrenches are st
 7 joints each (KUKA LWR 4+ in the paper) is described per robot, so arrays carry a leading
 axis of length N.
 
-This module is the seam between the control law and the simulator: the MuJoCo team in
-``sim/team/`` implements :class:`RobotTeam` (and :class:`EvaluatedTeam`, what a simulator can
-tell about the object that a real team cannot), and
-:class:`host.controller.team_controller.TeamController` consumes :class:`TeamObservation`. It
-imports nothing but numpy, so both sides depend on it and on nothing of each other.
+This package is the seam between the control law and the robots: what a team gives (its
+:class:`TeamObservation`), what it takes (joint torques, within its :class:`TeamLimits`) and its
+clock (``dt``, the observation's ``t``). The MuJoCo team in ``sim/team/`` implements
+:class:`RobotTeam` (and :class:`EvaluatedTeam`, what a simulator can tell about the object that
+a real team cannot); the control law (``host.controller``) consumes it. It imports nothing but
+numpy, so both sides depend on it and on nothing of each other, and a real team (a lab's arms
+behind their own driver) implements it without MuJoCo or the control law.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["TeamObservation", "RobotTeam", "EvaluatedTeam"]
+__all__ = ["TeamObservation", "TeamLimits", "RobotTeam", "EvaluatedTeam"]
 
 
 @dataclass
@@ -76,6 +78,27 @@ class TeamObservation:
             raise ValueError(f"TeamObservation.t = {self.t!r}; allowed: finite seconds")
 
 
+@dataclass(frozen=True)
+class TeamLimits:
+    """What the team accepts: joint torques within ±``tau_max`` (the team clips beyond, and
+    counts it) and the joint ranges (SI units, per robot).
+
+    Attributes:
+        tau_max: joint torque limits [N m]             # (N, 7)
+        q_min: lower joint limits [rad]                # (N, 7)
+        q_max: upper joint limits [rad]                # (N, 7)
+    """
+
+    tau_max: np.ndarray
+    q_min: np.ndarray
+    q_max: np.ndarray
+
+    def margin(self, q: np.ndarray) -> float:
+        """The smallest distance of the joints ``q`` (N, 7) from their limits [rad] (negative
+        when one is beyond)."""
+        return float(np.min(np.minimum(q - self.q_min, self.q_max - q)))
+
+
 @runtime_checkable
 class RobotTeam(Protocol):
     """A team of N torque-controlled manipulators holding one object.
@@ -97,6 +120,14 @@ class RobotTeam(Protocol):
 
     def step(self) -> None:
         """Advance one control period."""
+        ...
+
+    def limits(self) -> TeamLimits:
+        """Its joint torque and position limits."""
+        ...
+
+    def close(self) -> None:
+        """Release the team (a real one: hold, or brake); idempotent."""
         ...
 
 

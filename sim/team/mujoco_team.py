@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from host.team.interface import TeamObservation
+from host.team.interface import TeamLimits, TeamObservation
 from sim.team.errors import StepError
 from sim.team.lwr import TORQUE_LIMITS
 from sim.team.scene import Scene, SceneConfig, build_scene
@@ -205,6 +205,14 @@ class MujocoTeam:
                             float(np.max(np.abs(tau))))
             self.clip_count += 1
         self.data.ctrl[self._act.ravel()] = clipped.ravel()
+
+    def limits(self) -> TeamLimits:
+        """The LWR's torque limits and each arm's joint ranges (from the model)."""
+        m = self.model
+        rng = np.array([[m.jnt_range[m.joint(f"{pre}A{k + 1}").id] for k in range(7)]
+                        for pre in self.scene.prefixes])  # (N, 7, 2) [rad]
+        return TeamLimits(tau_max=self._tau_max.copy(), q_min=rng[:, :, 0].copy(),
+                          q_max=rng[:, :, 1].copy())
 
     def step(self) -> None:
         """Advance one control period (``n_substeps`` physics steps)."""

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from host.controller import quaternion as quat
-from host.team.interface import TeamObservation
+from host.team.interface import TeamLimits, TeamObservation
 
 G = np.array([0.0, 0.0, -9.81])
 
@@ -139,6 +139,14 @@ class PointTeam:
             if self.obj is not None:
                 self.obj.step(h, self.h_m, self.p)
         self.t += self.dt
+
+    def limits(self) -> TeamLimits:
+        """No joint limits to speak of: a point team's joints are abstract."""
+        big = np.full((self.n_robots, 7), 1e6)
+        return TeamLimits(tau_max=big, q_min=-big, q_max=big)
+
+    def close(self) -> None:
+        """Nothing to release."""
 
     def kinetic(self) -> float:
         return float(0.5 * np.einsum("ni,nij,nj->", self.dqj, self.Mq, self.dqj))

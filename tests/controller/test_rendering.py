@@ -107,15 +107,18 @@ def test_a_tracked_hand_frames_rotation_reaches_the_cooperative_command() -> Non
     """(26)–(29): ω_vo is the hand frame's angular velocity when it is tracked."""
     from host.controller import quaternion as quat
     from host.operators.scripted import ScriptedOperator, ScriptedParams
-    from host.session.loop import SessionConfig, TeleopSession
+    from host.session.config import SessionConfig
+    from host.session.loop import TeleopSession
+    from host.session.operator_part import OperatorInputs
     from sim.team.mujoco_team import MujocoTeam
     from sim.team.scene import SceneConfig, build_scene
 
     team = MujocoTeam(build_scene(SceneConfig(n_robots=2, table_size=(0.6, 0.6))))
     sess = TeleopSession(team, ScriptedOperator(ScriptedParams(), threaded=False), {},
                          SessionConfig(realtime=False))
-    sess.operator.start()
-    sess._setup()
+    sess.source.start()
+    sess.setup()
+    inp = OperatorInputs(engaged=True, sigma_lf=float("nan"), sigma_max=float("inf"))
     omega = np.array([0.05, -0.1, 0.3])  # [rad/s]
     tips = np.array([[0.0, -0.04, 1.0], [0.0, 0.04, 1.0]])
     dt = 0.01
@@ -125,11 +128,10 @@ def test_a_tracked_hand_frames_rotation_reaches_the_cooperative_command() -> Non
         s = OperatorSample(t=t, fingertips=tips, fingertip_names=("thumb", "index"),
                            valid_mask=np.ones(2, bool), seq=k, t_rx=t,
                            hand_pose=HandPose(np.array([0.0, 0.0, 1.0]), q))
-        sess.engaged = True
-        sess._forward(t, s, np.zeros((2, 3)))
-    assert sess.v_c_cmd[3:] == pytest.approx(omega, abs=1e-3)
-    assert sess.v_c_cmd[:3] == pytest.approx(np.zeros(3), abs=1e-9)
-    sess.operator.close()
+        cmd = sess.operator.forward(t, s, np.zeros((2, 3)), inp)
+    assert cmd.v_c[3:] == pytest.approx(omega, abs=1e-3)
+    assert cmd.v_c[:3] == pytest.approx(np.zeros(3), abs=1e-9)
+    sess.source.close()
 
 
 # ------------------------------------------------------------------ keep-alive

@@ -8,7 +8,8 @@ from __future__ import annotations
 import numpy as np
 
 from host.operators.scripted import PhaseDurations, ScriptedOperator, ScriptedParams
-from host.session.loop import SessionConfig, TeleopSession
+from host.session.config import SessionConfig
+from host.session.loop import TeleopSession
 
 
 def pad_forces_after_close(n: int) -> np.ndarray:
@@ -40,8 +41,9 @@ def grasp_error_after_close(n: int, **cfg: float) -> np.ndarray:
     s = TeleopSession(team, ScriptedOperator(params, threaded=False), {},
                       SessionConfig(realtime=False, duration_s=2.3, **cfg))
     s.run()
-    assert s._out is not None
-    return np.asarray(s._out.e_c[:3])
+    out = s.control.out
+    assert out is not None
+    return np.asarray(out.e_c[:3])
 
 
 def test_session_squeezes_purely_and_the_grasp_estimate_stays_put() -> None:

@@ -8,24 +8,20 @@ import numpy as np
 import pytest
 
 from host.controller import mappings
+from host.controller.filters import Butterworth, butter_sos, first_order_hold, sos_step
+from host.controller.grasp import LoadCompensation
 from host.experiments.session_report import goal_check, metrics, pearson, series
 from host.operators.base import OperatorSample
+from host.operators.dropout import OperatorDropout
 from host.operators.scripted import PhaseDurations, ScriptedOperator, ScriptedParams
-from host.session.loop import (
-    Butterworth,
-    OperatorDropout,
+from host.session.config import SessionConfig
+from host.session.loop import TeleopSession
+from host.session.steps import (
     OperatorWatch,
-    SessionConfig,
-    TeleopSession,
-    butter_sos,
     engage_update,
     finger_velocities,
-    first_order_hold,
-    load_filter_step,
     operator_status,
     pad_offset,
-    ramp_step,
-    sos_step,
     squeeze_forces,
     thimble_frames,
 )
@@ -183,14 +179,24 @@ def test_operator_dropout_holds_the_last_sample() -> None:
         OperatorDropout(op, 1.0, 1.0)
 
 
-def test_load_filter_and_ramp() -> None:
-    y = np.zeros(6)
+def test_load_compensation_tracks_unarmed_and_fades_in_and_out() -> None:
+    """The session's load feed-forward (track_unarmed): the estimate follows h_c^m before it
+    is armed, the feed-forward fades in over ramp_s once armed and out once disarmed."""
+    lc = LoadCompensation(20.0, 0.1, track_unarmed=True)
+    h = np.array([0.0, 0.0, -4.9, 0.0, 0.0, 0.0])
     for _ in range(1000):
-        y = load_filter_step(y, np.ones(6), 1e-3, 20.0)
-    assert np.allclose(y, 1.0, atol=1e-6)
-    assert ramp_step(0.0, 1.0, 0.3) == pytest.approx(0.3)
-    assert ramp_step(0.9, 1.0, 0.3) == 1.0
-    assert ramp_step(0.2, 0.0, 0.3) == 0.0
+        assert lc.step(h, 1e-3) is None  # not armed: nothing applied
+    assert np.allclose(lc.h, h, atol=1e-6)  # ... but the estimate is current
+    lc.arm()
+    ff = [lc.step(h, 1e-3) for _ in range(100)]
+    assert ff[0] is not None and ff[0][2] == pytest.approx(4.9 * 0.01, rel=1e-6)
+    assert ff[-1] is not None and ff[-1][2] == pytest.approx(4.9, rel=1e-6)  # 0.1 s: all in
+    lc.disarm()
+    out = [lc.step(h, 1e-3) for _ in range(100)]
+    assert out[-1] is None  # faded out after 0.1 s
+    plain = LoadCompensation(20.0, 0.1)  # experiments: identifies only while armed
+    plain.step(h, 1e-3)
+    assert not plain.h.any()
 
 
 def test_session_config_validation() -> None:

@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from host.experiments.runner import ExperimentConfig, _establish_grasp, _prelude, _Run
+from host.experiments.config import ExperimentConfig
+from host.experiments.runner import _establish_grasp, _prelude, _Run
 
 
 def _obj_v(run: _Run) -> np.ndarray:

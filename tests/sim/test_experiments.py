@@ -12,18 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from host.controller.grasp import closing_pattern, squeeze_moments, squeeze_pattern
 from host.experiments import metrics
-from host.experiments.runner import (
-    ExperimentConfig,
-    ExperimentError,
-    closing_pattern,
-    goal_check,
-    profile_i,
-    profile_ii,
-    run_experiment,
-    squeeze_moments,
-    squeeze_pattern,
-)
+from host.experiments.config import ExperimentConfig, ExperimentError, profile_i, profile_ii
+from host.experiments.judge import goal_check
+from host.experiments.runner import run_experiment
 
 SHORT = dict(prelude=1.0, settle=0.5)
 

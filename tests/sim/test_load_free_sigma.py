@@ -14,7 +14,8 @@ def _hold(mass: float, tmp_path) -> dict:
     from host.experiments.session_report import series
     from host.operators.scripted import PhaseDurations, ScriptedOperator, ScriptedParams
     from host.recording.recorder import Recorder, read_recording
-    from host.session.loop import SessionConfig, TeleopSession
+    from host.session.config import SessionConfig
+    from host.session.loop import TeleopSession
     from sim.team.mujoco_team import MujocoTeam, SensorNoise
     from sim.team.scene import SceneConfig, build_scene
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from host.cli import experiment as cmd
-from host.experiments import runner
+from host.experiments import judge, runner
 
 
 def _args(tmp_path: Path, check: bool) -> argparse.Namespace:
@@ -41,13 +41,13 @@ def test_failures_name_each_problem() -> None:
     res = {"object_dropped": True, "pad_contact_lost_s": 0.12, "pad_force_min_held": 0.0,
            "target_reached": False, "target_error_m": 0.17, "target_error_rad": 0.0,
            "manipulation_error_mean": 9e-3}
-    f = runner.failures("iii", res)
+    f = judge.failures("iii", res)
     text = " | ".join(f)
     assert "dropped" in text and "lost contact" in text and "target missed" in text
     assert "goal manipulation_error_mean missed" in text
     ok = {"object_dropped": False, "pad_contact_lost_s": 0.0, "target_reached": True,
           "manipulation_error_mean": 1e-3}
-    assert runner.failures("iii", ok) == []
+    assert judge.failures("iii", ok) == []
 
 
 def _iii_series(lost_from: float, lost_to: float, n: int = 4, dt: float = 1e-3) -> dict:

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from host.experiments.runner import ExperimentConfig, run_experiment
+from host.experiments.config import ExperimentConfig
+from host.experiments.runner import run_experiment
 from sim.team.mujoco_team import SensorNoise
 
 SHORT = dict(name="ii", n_robots=2, duration=0.5, prelude=0.6, settle=0.3)
