@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from host.experiments.iv import run_pick_and_place
+from host.experiments.iv import PickPlaceConfig, run_pick_and_place
 from host.operators.scripted import PhaseDurations
 from host.recording.recorder import read_recording
 
@@ -19,10 +19,10 @@ S_H = 4.7 / 30.0
 def test_an_operator_asking_more_than_can_be_rendered_is_saturated_not_run_away(tmp_path):
     # 30 N of squeeze would need 4.7 N at the fingertips: the thimbles render at most
     # 0.85 × 4 N = 3.4 N (σ_max ≈ 21.7 N); the squeeze must stay within σ_max + 10 %
-    res = run_pick_and_place(
+    res = run_pick_and_place(PickPlaceConfig(
         2, tmp_path, seed=3, stem="sat", finger_stiffness=1000.0,
         operator_params={"durations": SHORT, "target_force_n": 30.0},
-        session_overrides={"duration_s": 6.5}, services_dir=tmp_path / "devices")
+        session_overrides={"duration_s": 6.5}, services_dir=tmp_path / "devices"))
     m, summary = res.metrics, res.summary
     rec = read_recording(res.recording)
     fmax = [msg["force_max"] for name in ("thumb", "index")
@@ -47,10 +47,10 @@ def test_an_operator_asking_more_than_can_be_rendered_is_saturated_not_run_away(
 def test_open_loop_pose_rendering_on_a_stiff_finger_is_seen_and_said(tmp_path):
     # POSE rendering assumes 500 N/m; on a 2000 N/m finger the felt force is ~3× the asked
     # one: the metrics must see it and the summary say so
-    res = run_pick_and_place(
+    res = run_pick_and_place(PickPlaceConfig(
         2, tmp_path, seed=4, stem="pose", finger_stiffness=2000.0, rendering="pose",
         operator_params={"durations": SHORT}, session_overrides={"duration_s": 6.5},
-        services_dir=tmp_path / "devices")
+        services_dir=tmp_path / "devices"))
     m = res.metrics
     assert m["felt_force_error_rms_pct"] > 10.0
     assert m["felt_and_real_part"] and m["haptic"].startswith("FELT AND REAL FORCE PART")

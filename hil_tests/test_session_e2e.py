@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from host.experiments.iv import run_pick_and_place
+from host.experiments.iv import PickPlaceConfig, PickPlaceHooks, run_pick_and_place
 from host.operators.dropout import OperatorDropout
 from host.operators.scripted import PhaseDurations
 from host.recording.recorder import read_recording
@@ -35,20 +35,18 @@ def test_session_end_to_end_with_faults(tmp_path) -> None:
         # kill the index thimble's process (SIGKILL: no goodbye) once session time passes KILL_AT
         deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline and not sess.summary:
-            obs = getattr(sess, "_obs", None)
-            if obs is not None and obs.t >= KILL_AT:
-                killed["t"] = float(obs.t)
+            if sess.t >= KILL_AT:
+                killed["t"] = float(sess.t)
                 killed["code"] = services.kill_one("index")
                 return
             time.sleep(0.01)
 
-    res = run_pick_and_place(
-        2, tmp_path, seed=1, stem="e2e", during=during,
+    res = run_pick_and_place(PickPlaceConfig(
+        2, tmp_path, seed=1, stem="e2e",
         operator_params={"durations": PhaseDurations(approach=0.3, close=2.5, lift=1.2,
                                                      carry=3.0, place=1.0, open=1.0)},
-        session_overrides={"duration_s": END},
-        operator_wrapper=lambda op: OperatorDropout(op, *DROPOUT),
-        services_dir=tmp_path / "devices")
+        session_overrides={"duration_s": END}, services_dir=tmp_path / "devices"),
+        PickPlaceHooks(during=during, operator_wrapper=lambda op: OperatorDropout(op, *DROPOUT)))
     summary, m = res.summary, res.metrics
     assert "t" in killed, "the index device was never killed"
 

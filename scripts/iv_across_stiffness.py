@@ -57,11 +57,12 @@ def _load(runs: Path, name: str, n: int, recompute: bool) -> dict | None:
     m = json.loads(p.read_text())
     if recompute:
         from host.experiments import session_report as sr
+        from host.experiments.outcome import clean
         from host.recording.recorder import read_recording
 
         m2 = sr.metrics(sr.series(read_recording(runs / name / f"iv_n{n}.mcap")))
         m2["goals"] = sr.goal_check(m2)
-        m.update(sr._clean(m2))
+        m.update(clean(m2))
     row = {k: m.get(k) for k in KEYS}
     row["goals_met"] = bool(m.get("goals")) and all(m["goals"].values())
     row["missed"] = [g for g, ok in (m.get("goals") or {}).items() if not ok]

@@ -17,6 +17,15 @@ import time
 from pathlib import Path
 from typing import Any
 
+from pi_thimble.errors import ConfigError
+
+from host.cli.common import add_view_arguments, check_robots, open_view, output_dir
+from host.controller.rendering import add_rendering_arguments, check_finger_stiffness
+from host.experiments.iv import PickPlaceConfig, PickPlaceHooks, run_pick_and_place
+from host.experiments.latency_report import format_stages
+from host.experiments.outcome import clean
+from host.session.loop import Progress
+
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
@@ -30,13 +39,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--robots", type=int, default=2, help="number of arms N, 2..8 (default 2)")
     p.add_argument("--seed", type=int, default=0, help="noise and tremor seed (default 0)")
     p.add_argument("--no-progress", action="store_true", help="no live progress line")
-    from host.controller.rendering import add_rendering_arguments
-
     add_rendering_arguments(p)
     p.add_argument("--json", action="store_true",
                    help="print the metrics and the session summary as one JSON object")
-    from host.cli.common import add_view_arguments
-
     add_view_arguments(p)
     p.set_defaults(func=run)
     return p
@@ -50,7 +55,7 @@ class LiveLine:
         self.tty = self.enabled and sys.stderr.isatty()
         self._last_phase = ""
 
-    def __call__(self, p: Any) -> None:
+    def __call__(self, p: Progress) -> None:
         if not self.enabled:
             return
         ff = "  ".join(f"{k} {v:4.2f} N" for k, v in p.finger_forces_n.items())
@@ -73,7 +78,7 @@ class LiveLine:
 
 def summary_table(m: dict[str, Any]) -> str:
     """The end-of-demo table: measured against the paper / goal."""
-    from host.experiments.session_report import PAPER_IV
+    from host.experiments.session_report import PAPER_IV  # deferred: matplotlib (≈ 1 s)
 
     def vec(v: Any) -> str:
         return "[" + ", ".join(f"{x:+.2e}" for x in v) + "]"
@@ -104,14 +109,8 @@ def summary_table(m: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from host.cli.common import check_robots, output_dir
-    from host.controller.rendering import check_finger_stiffness
-    from host.experiments.iv import run_pick_and_place
-
     check_robots(args.robots)
     if check_finger_stiffness(getattr(args, "finger_stiffness", None)):
-        from pi_thimble.errors import ConfigError
-
         raise ConfigError("--finger-stiffness", args.finger_stiffness, "50..10000 N/m")
     # resolved once, here: everything below gets the absolute folder
     out = output_dir("--out", args.out or Path("out") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -122,14 +121,13 @@ def run(args: argparse.Namespace) -> int:
     live = LiveLine(not args.no_progress)
     t0 = time.perf_counter()
     try:
-        from host.cli.common import open_view
-
-        res = run_pick_and_place(args.robots, out, seed=args.seed, stem="demo", progress=live,
-                                 services_dir=out / "devices",
-                                 finger_stiffness=getattr(args, "finger_stiffness", None),
-                                 rendering=getattr(args, "rendering", "force"),
-                                 view_factory=(lambda team: open_view(args, team))
-                                 if args.view else None)
+        res = run_pick_and_place(
+            PickPlaceConfig(n_robots=args.robots, out_dir=out, seed=args.seed, stem="demo",
+                            services_dir=out / "devices",
+                            finger_stiffness=getattr(args, "finger_stiffness", None),
+                            rendering=getattr(args, "rendering", "force")),
+            PickPlaceHooks(progress=live, view_factory=(lambda team: open_view(args, team))
+                           if args.view else None))
     except (RuntimeError, OSError) as exc:
         live.end()
         print(f"thimble-host demo: {exc}", file=sys.stderr)
@@ -139,9 +137,7 @@ def run(args: argparse.Namespace) -> int:
     m = res.metrics
     (out / "summary.json").write_text(json.dumps(res.summary, indent=2, default=str) + "\n")
     if args.json:
-        from host.experiments.session_report import _clean
-
-        print(json.dumps({"metrics": _clean(m), "summary": _clean(res.summary),
+        print(json.dumps({"metrics": clean(m), "summary": clean(res.summary),
                           "report": str(out)}, default=str))
         return 0
     print(summary_table(m))
@@ -152,8 +148,6 @@ def run(args: argparse.Namespace) -> int:
           f"factor {res.summary.get('realtime_factor', float('nan')):.2f}); feedback lost: "
           f"{res.summary.get('feedback_lost')}; operator freezes: "
           f"{res.summary.get('operator_freezes')}")
-    from host.experiments.latency_report import format_stages
-
     for line in format_stages(m.get("latency", {})):
         print(f"latency {line}")
     print(f"report: {out}/  (demo_velocity.png, demo_force.png, demo.json, demo.mcap, "

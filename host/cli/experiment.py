@@ -5,20 +5,27 @@ a short table on stdout, or with ``--json`` one JSON object on stdout. Every fai
 (``failures`` in the JSON: a drop, a pad that lost contact while holding, a missed target, lost
 real time, a missed goal) is printed to stderr as ``FAILED: ...``; with ``--check`` the command
 then exits 1. A progress bar goes to
-stderr so that ``--json`` output stays clean. ``iv`` (the human pick-and-place) lives in
-``host.experiments.iv`` and is dispatched there when that module exists.
+stderr so that ``--json`` output stays clean. ``iv`` (the human pick-and-place through the
+whole system) is ``host.experiments.iv``.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
-from host.experiments.session_report import report_failures
+from pi_thimble.errors import ConfigError
+
+from host.cli.common import check_robots, output_dir, positive
+from host.controller.rendering import add_rendering_arguments, check_finger_stiffness
+from host.experiments.config import ExperimentConfig
+from host.experiments.iv import PickPlaceConfig, PickPlaceHooks, run_pick_and_place
+from host.experiments.outcome import clean, report_failures
+from host.session.loop import Progress
 
 CHOICES = ("i", "ii", "iii", "iv")
 
@@ -45,8 +52,6 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--check", action="store_true",
                    help="exit 1 when the run failed: object dropped, a pad lost contact while "
                    "holding, target missed, real time lost (iv) or a goal missed")
-    from host.controller.rendering import add_rendering_arguments
-
     add_rendering_arguments(p)  # (iv) only
     p.set_defaults(func=run)
     return p
@@ -89,33 +94,21 @@ def _table(result: dict) -> str:
 
 def _check_args(args: argparse.Namespace) -> None:
     """Refuse bad flags before any work (exit 2, docs/cli.md)."""
-    from pi_thimble.errors import ConfigError
-
-    from host.cli.common import check_robots, output_dir, positive
-
     check_robots(args.robots)
     positive("--duration", args.duration, unit="s")
     if args.viewer and args.name == "iv":
         raise ConfigError("--viewer", True, "with experiments i, ii, iii only ((iv) has "
                           "no viewer; leave --viewer out)")
+    if check_finger_stiffness(getattr(args, "finger_stiffness", None)):
+        raise ConfigError("--finger-stiffness", args.finger_stiffness, "50..10000 N/m")
     args.out = output_dir("--out", args.out)  # absolute, resolved once
 
 
 def run(args: argparse.Namespace) -> int:
     _check_args(args)
     if args.name == "iv":
-        try:
-            mod = importlib.import_module("host.experiments.iv")
-        except ModuleNotFoundError as exc:
-            if exc.name not in ("host.experiments.iv",):
-                raise
-            print("thimble-host experiment iv: not implemented yet "
-                  "(module host.experiments.iv is missing)", file=sys.stderr)
-            return 2
-        return int(mod.run(args) or 0)
-
-    from host.experiments.config import ExperimentConfig
-    from host.experiments.runner import run_experiment
+        return _run_iv(args)
+    from host.experiments.runner import run_experiment  # deferred: MuJoCo, matplotlib
 
     cfg = ExperimentConfig(
         name=args.name, n_robots=args.robots, seed=args.seed, noise=not args.no_noise,
@@ -140,3 +133,36 @@ def run(args: argparse.Namespace) -> int:
                                       for k, ok in result["goals"].items()))
     return report_failures(f"experiment ({args.name}) N={args.robots}", result["failures"],
                            getattr(args, "check", False))
+
+
+def _progress_line(p: Progress) -> None:
+    ff = " ".join(f"{k}={v:4.2f}" for k, v in p.finger_forces_n.items())
+    sys.stderr.write(f"\r t={p.t:5.1f}s {p.phase:<8} squeeze={p.squeeze_n:5.1f} N "
+                     f"fingers[N]: {ff} object dz={1000 * p.object_z:5.1f} mm   ")
+    sys.stderr.flush()
+
+
+def _run_iv(args: argparse.Namespace) -> int:
+    """``experiment iv``: print a table, or one JSON object with ``--json``."""
+    show = not args.no_progress and sys.stderr is not None
+    res = run_pick_and_place(
+        PickPlaceConfig(n_robots=args.robots, out_dir=Path(args.out), seed=args.seed,
+                        noise=not args.no_noise,
+                        session_overrides={"duration_s": args.duration} if args.duration
+                        else {},
+                        finger_stiffness=getattr(args, "finger_stiffness", None),
+                        rendering=getattr(args, "rendering", "force")),
+        PickPlaceHooks(progress=_progress_line if show else None))
+    if show:
+        sys.stderr.write("\n")
+    m: dict[str, Any] = clean(res.metrics)
+    if args.json:
+        print(json.dumps(m))
+    else:
+        print(f"experiment (iv), N = {args.robots}, seed {args.seed}: "
+              f"{res.metrics['wall_time_s']:.1f} s wall")
+        print(_table(m))
+        print("  goals: " + ", ".join(f"{k}={'ok' if ok else 'MISSED'}"
+                                      for k, ok in m.get("goals", {}).items()))
+        print(f"  haptic: {m.get('haptic', '')}")
+    return report_failures(f"experiment (iv) N={args.robots}", m["failures"], args.check)

@@ -13,6 +13,12 @@ import json
 import sys
 from pathlib import Path
 
+from pi_thimble.errors import ConfigError
+
+from host.cli.common import input_file, output_dir
+from host.experiments.outcome import clean
+from host.recording.recorder import MCAP_MAGIC, is_complete, read_recording
+
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
@@ -32,12 +38,7 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pi_thimble.errors import ConfigError
-
-    from host.cli.common import input_file, output_dir
-    from host.cli.run import MCAP_MAGIC
-    from host.experiments import session_report
-    from host.recording.recorder import is_complete, read_recording
+    from host.experiments import session_report  # deferred: matplotlib (≈ 1 s to import)
 
     path: Path = input_file("RECORDING", args.recording, "an .mcap recording")
     with open(path, "rb") as f:
@@ -60,12 +61,12 @@ def run(args: argparse.Namespace) -> int:
     if not complete:
         m["incomplete_reason"] = why
     m["channels"] = {c: len(v) for c, v in sorted(rec.items())}
-    clean = session_report._clean(m)
-    (out / f"{path.stem}.json").write_text(json.dumps(clean, indent=2) + "\n")
+    figures = clean(m)
+    (out / f"{path.stem}.json").write_text(json.dumps(figures, indent=2) + "\n")
     if args.json:
-        print(json.dumps(clean))
+        print(json.dumps(figures))
     else:
-        for k, v in clean.items():
+        for k, v in figures.items():
             if isinstance(v, dict):
                 continue
             print(f"  {k:<34} {v}")

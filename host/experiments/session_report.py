@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +50,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from host.controller.mappings import internal_force  # noqa: E402
+from host.experiments.outcome import clean  # noqa: E402
 
 MANIPULATION = ("lift", "carry", "place")
 GRASP = ("close", "lift", "carry", "place", "open")
@@ -133,7 +133,9 @@ def series(rec: dict[str, list[tuple[float, dict]]]) -> dict[str, Any]:
     return out
 
 
-def _window(s: dict[str, Any], phases: tuple[str, ...]) -> np.ndarray:
+def window(s: dict[str, Any], phases: tuple[str, ...]) -> np.ndarray:
+    """The samples in the scripted operator's ``phases`` (without phase labels, a real
+    operator: the engaged ones)."""
     ph = s["phase"]
     if ph.size and np.any(ph != ""):
         return np.isin(ph, phases)
@@ -177,7 +179,7 @@ def dropped(s: dict[str, Any], *, max_offset: float = 0.03, min_force: float = 0
 
     if "obj_p" not in s or s["obj_p"].shape[0] != s["t"].shape[0]:
         return False
-    held = _window(s, MANIPULATION) & s["engaged"]
+    held = window(s, MANIPULATION) & s["engaged"]
     if not held.any():
         return bool(np.any(s["obj_p"][:, 2] < 0.2))
     k0 = int(np.argmax(held))
@@ -282,8 +284,8 @@ def haptic_verdict(m: dict[str, Any], s_h: float) -> tuple[bool, str]:
 
 def metrics(s: dict[str, Any]) -> dict[str, Any]:
     """The (iv) metrics (see the module docstring for the windows)."""
-    man = _window(s, MANIPULATION)
-    grasp = _window(s, GRASP)
+    man = window(s, MANIPULATION)
+    grasp = window(s, GRASP)
     out: dict[str, Any] = {}
     e = s["v_c"][:, :3] - s["v_c_d"][:, :3]
     if man.any():
@@ -425,27 +427,5 @@ def report(rec: dict[str, list[tuple[float, dict]]], out_dir: Path, stem: str,
     fv = figure_velocity(s, out / f"{stem}_velocity.png", title and f"{title}: velocity")
     ff = figure_force(s, out / f"{stem}_force.png", title and f"{title}: internal force")
     m["figures"] = [str(fv), str(ff)]
-    (out / f"{stem}.json").write_text(json.dumps(_clean(m), indent=2) + "\n")
+    (out / f"{stem}.json").write_text(json.dumps(clean(m), indent=2) + "\n")
     return m
-
-
-def _clean(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if isinstance(x, float | np.floating):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
-
-
-def report_failures(label: str, failures: list[str], check: bool) -> int:
-    """Print each failure to stderr; the exit code (1 with ``check`` and failures, else 0)."""
-    for f in failures:
-        print(f"FAILED: {label}: {f}", file=sys.stderr)
-    if not failures:
-        print(f"{label}: ok (no drop, pads in contact, target reached, goals met)",
-              file=sys.stderr)
-    return 1 if (check and failures) else 0

@@ -27,6 +27,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from host.operators.backends import KeyboardSpec, OperatorContext
 from host.operators.base import (
     HandPose,
     OperatorConfigError,
@@ -145,3 +146,8 @@ class KeyboardOperator(OperatorSource):
         for th in self._threads:
             if th.name == "keyboard-samples":
                 th.join(1.0)  # the key reader may sit in read(1): it is a daemon
+
+
+def open_keyboard(spec: KeyboardSpec, ctx: OperatorContext) -> KeyboardOperator:
+    """The ``keyboard`` back end (host.operators.backends): this terminal."""
+    return KeyboardOperator()

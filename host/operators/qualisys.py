@@ -30,6 +30,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from host.operators.backends import OperatorContext, QualisysSpec
 from host.operators.base import (
     HandPose,
     OperatorConfigError,
@@ -366,3 +367,10 @@ class QualisysOperator(OperatorSource):
             if self._thread.is_alive():
                 log.warning("Qualisys thread did not stop within 5 s")
             self._thread = None
+
+
+def open_qualisys(spec: QualisysSpec, ctx: OperatorContext) -> QualisysOperator:
+    """The ``qualisys:HOST[:PORT]`` back end (host.operators.backends)."""
+    cfg = (QualisysConfig(host=spec.host) if spec.port is None
+           else QualisysConfig(host=spec.host, port=spec.port))
+    return QualisysOperator(cfg)

@@ -23,6 +23,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 
+from host.operators.backends import OperatorContext, ReplaySpec
 from host.operators.base import (
     OperatorConfigError,
     OperatorError,
@@ -165,3 +166,8 @@ class ReplayOperator(OperatorSource):
             return None
         now = self._clock()
         return self._deliver(g, now)
+
+
+def open_replay(spec: ReplaySpec, ctx: OperatorContext) -> ReplayOperator:
+    """The ``replay:PATH`` back end (host.operators.backends)."""
+    return ReplayOperator(spec.path)

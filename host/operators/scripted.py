@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from host.operators.backends import OperatorContext, ScriptedSpec
 from host.operators.base import (
     HandPose,
     OperatorConfigError,
@@ -243,6 +244,15 @@ def squeeze_step(st: SqueezeState, perceived_n: float, dt: float,
     return SqueezeState(a, rate, integral)
 
 
+#: The scripted operator's squeeze gains in the pick-and-place sessions (``run``, ``demo``,
+#: experiment (iv)) [m/s per N], [m/s² per N], [m/s]. The defaults (k_p = 8 mm/s per N) close
+#: the force loop through the relative damping D_r (a closing command v_r^d presses at once
+#: with D_r s_d v_r^d), a direct loop gain k_p D_r s_d ≈ 6: it oscillates. A person adapts to
+#: the device; here k_p = 1 mm/s per N and k_i = 4 mm/s² per N (direct gain ≈ 0.7, poles near
+#: −1.2 ± 1.2j rad/s).
+PICK_AND_PLACE_GAINS: dict[str, float] = {"kp": 0.001, "ki": 0.004, "max_aperture_rate": 0.01}
+
+
 # ---------------------------------------------------------------- the source
 
 class ScriptedOperator(OperatorSource):
@@ -444,3 +454,10 @@ class ScriptedOperator(OperatorSource):
     def planned_displacement(self) -> np.ndarray:
         """place - pick (3,) [m]: what the object should move by (for place_error)."""
         return self.place_position - self.pick_position
+
+
+def open_scripted(spec: ScriptedSpec, ctx: OperatorContext) -> ScriptedOperator:
+    """The ``scripted`` back end (host.operators.backends): stepped on the session clock,
+    with ``PICK_AND_PLACE_GAINS``, the context's seed and fingertip names."""
+    params = ScriptedParams(**{"seed": ctx.seed, **PICK_AND_PLACE_GAINS, **spec.overrides})
+    return ScriptedOperator(params, threaded=False)

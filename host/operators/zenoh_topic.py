@@ -46,6 +46,7 @@ import numpy as np
 import zenoh
 from pi_thimble.links.zenoh_link import DEFAULT_PREFIX as ZENOH_LINK_PREFIX
 
+from host.operators.backends import OperatorContext, ZenohSpec
 from host.operators.base import (
     HandPose,
     OperatorConfigError,
@@ -245,3 +246,12 @@ class ZenohOperatorSource(OperatorSource):
         if self._own_session and self._session is not None:
             self._session.close()
         self._session = None
+
+
+def open_zenoh(spec: ZenohSpec, ctx: OperatorContext) -> ZenohOperatorSource:
+    """The ``zenoh`` back end (host.operators.backends): on the context's Zenoh session."""
+    if ctx.zenoh_session is None:
+        raise OperatorConfigError("--operator", "zenoh", "zenoh with a Zenoh session open "
+                                  "(the command opens one)")
+    return ZenohOperatorSource(ctx.zenoh_session, ctx.prefix,
+                               fingertip_names=ctx.fingertip_names)

@@ -44,6 +44,8 @@ FORMAT_NAME = "thimble-host-recording"
 FORMAT_VERSION = 2  # 2: wall-clock log times (time_origin_ns); 1: session seconds from 0
 PROFILE = ""  # no ROS profile: plain JSON channels
 OPERATOR_CHANNEL = "/operator"
+#: the first bytes of every MCAP file
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 #: Schema of the /operator channel (``OperatorSample.to_dict`` of host.operators.base).
 OPERATOR_SCHEMA: dict[str, Any] = {

@@ -171,6 +171,7 @@ class TeleopSession:
         if self.recording is not None:
             self.events.add_sink(self.recording.event)
         self.summary: dict[str, Any] = {}
+        self.t = 0.0  #: session time of the current control period [s] (readable anywhere)
         self._stop = False
         self.keeper: CommandKeeper | None = None
         if self.cfg.realtime and self.cfg.keepalive_s > 0 and self.items:
@@ -228,7 +229,7 @@ class TeleopSession:
         k, t = 0, 0.0
         try:
             while not self._stop:
-                t = k * cfg.control_dt
+                t = self.t = k * cfg.control_dt
                 if k % div_op == 0:
                     self._operator_period(t)
                 if k % div_th == 0 and self.items:

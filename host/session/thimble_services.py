@@ -22,8 +22,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from pi_thimble.links.zenoh_link import ZenohLink
 from pi_thimble.net import free_port
 
+from host.bridge.client import ThimbleClient
 from host.errors import ControllerError
 
 log = logging.getLogger(__name__)
@@ -393,3 +395,22 @@ def wait_for(predicate: Any, timeout: float, poll: float = 0.02) -> bool:
         if time.monotonic() > end:
             return False
         time.sleep(poll)
+
+
+def open_clients(session: Any, specs: list[ThimbleSpec], prefix: str = DEFAULT_PREFIX,
+                 stale_after: float = 0.15, timeout: float = 20.0) -> dict[str, ThimbleClient]:
+    """One ThimbleClient per spec over a shared Zenoh session; waits for every first state
+    (RuntimeError names the missing ones)."""
+    clients: dict[str, ThimbleClient] = {}
+    try:
+        for s in specs:
+            link = ZenohLink(session, prefix, "host", s.device_id)
+            clients[s.name] = ThimbleClient(link, stale_after=stale_after, owns_link=True)
+        if not wait_for(lambda: all(c.state() is not None for c in clients.values()), timeout):
+            missing = [n for n, c in clients.items() if c.state() is None]
+            raise RuntimeError(f"no state from thimble(s) {missing} within {timeout:g} s")
+    except BaseException:
+        for c in clients.values():
+            c.close()
+        raise
+    return clients
