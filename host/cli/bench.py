@@ -277,7 +277,7 @@ def run_control(args: argparse.Namespace) -> int:
 def run_latency_cmd(args: argparse.Namespace) -> int:
     """`bench latency`: 0 when it ran (with --check: and met its goals), 1 when it could not
     run (or --check and a goal missed), 2 for bad arguments."""
-    from pi_thimble.cli_common import ProgressTicker, positive
+    from pi_thimble.cli.common import ProgressTicker, positive
     from pi_thimble.errors import ConfigError
 
     from host.ops.bench_latency import (

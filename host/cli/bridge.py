@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _check_url(url: str, kind: str) -> None:
     """ConfigError (exit 2) when the URL's serial port or CAN interface is not there."""
-    from pi_thimble.cli_common import can_problem, serial_port_problem
+    from pi_thimble.cli.common import can_problem, serial_port_problem
     from pi_thimble.errors import ConfigError
 
     if kind == "serial":

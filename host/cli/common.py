@@ -10,7 +10,7 @@ import argparse
 import re
 from typing import Any
 
-from pi_thimble.cli_common import input_file, output_dir, output_file, positive
+from pi_thimble.cli.common import input_file, output_dir, output_file, positive
 from pi_thimble.errors import ConfigError, RunError
 
 __all__ = ["check_robots", "input_file", "open_zenoh", "output_dir", "output_file", "positive"]

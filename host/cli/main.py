@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
             p.set_defaults(func=_missing(name, f"module {module} is missing"))
             continue
         mod.register(sub)
-    from pi_thimble.cli_common import add_verbose_everywhere
+    from pi_thimble.cli.common import add_verbose_everywhere
 
     add_verbose_everywhere(parser)
     parser.epilog = ("Exit codes: 0 the command did what it said, 1 a failure at run time, "
@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     # one exit-code rule for every subcommand (docs/cli.md): no traceback without -vv
-    from pi_thimble.cli_common import run_command
+    from pi_thimble.cli.common import run_command
 
     from host.controller.errors import ControllerError, GainError
     from host.operators.base import OperatorConfigError, OperatorError

@@ -36,7 +36,7 @@ def register(sub: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pi_thimble.cli_common import positive
+    from pi_thimble.cli.common import positive
     from pi_thimble.errors import ConfigError
     from pi_thimble.zenoh_session import settle_after_close
 

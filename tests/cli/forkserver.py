@@ -22,7 +22,7 @@ import matplotlib  # noqa: F401
 import mujoco  # noqa: F401
 import numpy  # noqa: F401
 import zenoh  # noqa: F401
-from pi_thimble import cli as pi_cli
+from pi_thimble.cli import main as pi_cli
 
 from host.cli import main as host_cli
 

@@ -8,8 +8,8 @@ import json
 from pathlib import Path
 
 import pytest
-from pi_thimble import cli
 from pi_thimble import rig as rig_mod
+from pi_thimble.cli import main as cli
 
 
 def rig_text(tmp: Path) -> str:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from pi_thimble import cli
+from pi_thimble.cli import main as cli
 
 
 def calibrate(out: Path, *extra: str) -> int:

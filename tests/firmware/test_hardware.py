@@ -112,7 +112,7 @@ def test_the_pi_side_never_imports_the_emulator_or_host_code() -> None:
     import subprocess
     import sys
 
-    code = ("import sys, pi_thimble.cli, pi_thimble.device, pi_thimble.hardware, "
+    code = ("import sys, pi_thimble.cli.main, pi_thimble.device, pi_thimble.hardware, "
             "pi_thimble.bench, pi_thimble.config;"
             "bad = [m for m in sys.modules if m.split('.')[0] in ('sim', 'host', 'mujoco')];"
             "assert not bad, bad")

@@ -188,7 +188,7 @@ def test_a_hung_loop_stops_feeding_the_watchdog(abstract_receiver: tuple[str, Re
     """The loop thread is blocked on the service's own lock (as by a bus write that never
     returns while a command is applied): no ping while it is held, pings again after."""
     from pi_thimble import config
-    from pi_thimble.cli import systemd_hooks
+    from pi_thimble.cli.run import systemd_hooks
     from pi_thimble.device import DeviceService
     from pi_thimble.hardware import open_emulated
 

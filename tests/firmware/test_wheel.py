@@ -82,6 +82,10 @@ def test_wheel_holds_the_package_and_its_unit_only(wheel: Path) -> None:
                     ".dist-info"}, tops
     assert "pi_thimble/systemd/pi-thimble.service" in names
     assert "pi_thimble/default.toml" in names and "pi_thimble/sdnotify.py" in names
+    # the command line is a package: the dispatcher, `python -m`, a module per subcommand
+    assert {f"pi_thimble/cli/{m}.py" for m in ("__init__", "__main__", "main", "common", "run",
+                                              "check", "calibrate", "jog", "trim", "info",
+                                              "bench")} <= set(names), names
 
 
 def _rewrite(src: Path, dst: Path, *, date_time: tuple[int, ...] | None = None,
@@ -102,7 +106,7 @@ def test_the_digest_ignores_zip_timestamps(wheel: Path, tmp_path: Path) -> None:
     later = _rewrite(wheel, tmp_path / "later.whl", date_time=(2031, 1, 2, 3, 4, 6))
     assert later.read_bytes() != wheel.read_bytes()
     assert wheel_digest(later) == wheel_digest(wheel)
-    changed = _rewrite(wheel, tmp_path / "changed.whl", change="pi_thimble/cli.py")
+    changed = _rewrite(wheel, tmp_path / "changed.whl", change="pi_thimble/cli/main.py")
     assert wheel_digest(changed) != wheel_digest(wheel)
 
 

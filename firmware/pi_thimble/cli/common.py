@@ -1,6 +1,7 @@
-"""What both command-line tools (``pi-thimble`` and ``thimble-host``) share: the exit-code rule,
-the one place an exception becomes a one-line message, ``-v`` after the subcommand, and the
-checks of path arguments made before any work (docs/cli.md).
+"""What the subcommands of ``pi-thimble`` share, and what both command-line tools
+(``pi-thimble`` and ``thimble-host``) share: the exit-code rule, the one place an exception
+becomes a one-line message, ``-v`` after the subcommand, and the checks of path arguments made
+before any work (docs/cli.md).
 
 Exit codes: 0 the command did what it said; 1 a failure at run time (a device that does not
 answer, a file that cannot be read, a goal missed under ``--check``); 2 a usage or
@@ -11,16 +12,22 @@ configuration error (a bad flag value or config field), refused before anything 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import sys
 import tempfile
+import threading
+import time
 import traceback
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeAlias
 
+from pi_thimble import rig as rig_mod
+from pi_thimble.config import Config
 from pi_thimble.errors import ConfigError, ThimbleError
+from pi_thimble.rig import Rig
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -28,6 +35,45 @@ EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 
 log = logging.getLogger(__name__)
+
+#: What ``add_subparsers`` returns: each subcommand module's ``register`` takes it (argparse
+#: has no public name for this type).
+Subcommands: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
+
+
+# ----------------------------------------------------------------------------- pi-thimble's
+
+
+def add_config_arguments(sp: argparse.ArgumentParser, hardware: bool = True) -> None:
+    """The flags every ``pi-thimble`` subcommand takes: ``--config``, ``--hardware`` (unless
+    ``hardware`` is False) and ``--thimble``."""
+    sp.add_argument("--config", metavar="PATH", default=None,
+                    help="device config TOML (default: the shipped pi_thimble/default.toml)")
+    if hardware:
+        sp.add_argument("--hardware", choices=("pi", "emulated"), default=None,
+                        help="override hardware.backend: the real buses or the emulator")
+    # --- one-Pi rig ---
+    sp.add_argument("--thimble", metavar="ID|NAME", default=None,
+                    help="with a [[thimbles]] config: this thimble only (run: serve only "
+                    "it; default: all)")
+    # --- end one-Pi rig ---
+
+
+def load_config(args: argparse.Namespace) -> Config:
+    """The config of one thimble: ``--config`` (a ``[[thimbles]]`` config: the one
+    ``--thimble`` names, id or name), with ``--hardware`` applied."""
+    cfg = rig_mod.load(args.config).select(getattr(args, "thimble", None))
+    hw = getattr(args, "hardware", None)
+    if hw is not None:
+        cfg = dataclasses.replace(cfg, hardware=dataclasses.replace(cfg.hardware, backend=hw))
+    return cfg
+
+
+def load_rig(args: argparse.Namespace) -> Rig:
+    """The whole config (one-Pi rig), with ``--hardware`` applied to every thimble."""
+    rig = rig_mod.load(args.config)
+    hw = getattr(args, "hardware", None)
+    return rig_mod.with_backend(rig, hw) if hw is not None else rig
 
 
 def add_verbose_everywhere(parser: argparse.ArgumentParser) -> None:
@@ -196,8 +242,6 @@ class ProgressTicker:
 
     def __init__(self, label: str, total_s: float, *, enabled: bool = True,
                  every: float = 2.0) -> None:
-        import threading
-
         self.label, self.total_s, self.every = label, total_s, every
         self.enabled = enabled and sys.stderr is not None
         self._stop = threading.Event()
@@ -205,8 +249,6 @@ class ProgressTicker:
         self._tty = self.enabled and sys.stderr.isatty()
 
     def _run(self) -> None:
-        import time
-
         t0 = time.monotonic()
         while not self._stop.wait(self.every):
             el = time.monotonic() - t0
