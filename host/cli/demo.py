@@ -25,6 +25,7 @@ from host.experiments.iv import PickPlaceConfig, PickPlaceHooks, run_pick_and_pl
 from host.experiments.latency_report import format_stages
 from host.experiments.outcome import clean
 from host.session.loop import Progress
+from host.session.runner import recording_failure
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -136,10 +137,11 @@ def run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     m = res.metrics
     (out / "summary.json").write_text(json.dumps(res.summary, indent=2, default=str) + "\n")
+    lost = recording_failure(res.summary)
     if args.json:
         print(json.dumps({"metrics": clean(m), "summary": clean(res.summary),
                           "report": str(out)}, default=str))
-        return 0
+        return _lost(lost)
     print(summary_table(m))
     goals = m.get("goals", {})
     print("goals: " + ", ".join(f"{k} {'ok' if v else 'MISSED'}" for k, v in goals.items()))
@@ -152,4 +154,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"latency {line}")
     print(f"report: {out}/  (demo_velocity.png, demo_force.png, demo.json, demo.mcap, "
           "summary.json, devices/*.log)")
-    return 0
+    return _lost(lost)
+
+
+def _lost(why: str | None) -> int:
+    """Exit 1, loudly, when the session's data did not all reach the recording."""
+    if why is None:
+        return 0
+    print(f"thimble-host demo: FAILED: {why}", file=sys.stderr)
+    return 1

@@ -59,7 +59,7 @@ from host.operators.base import (
 )
 from host.recording.recorder import read_recording
 from host.session.config import SessionConfig
-from host.session.runner import SessionHooks, run_recorded
+from host.session.runner import SessionHooks, recording_failure, run_recorded
 from host.session.teams import TEAMS, open_team, team_config
 from host.session.thimble_services import (
     ThimbleServices,
@@ -260,7 +260,7 @@ def _report(args: argparse.Namespace, summary: dict[str, Any], rec_path: Path | 
     if rec_path is not None:
         summary["recording"] = str(rec_path)
         summary.update(_from_recording(rec_path, figures=not args.no_figures))
-    failed = None
+    failed = recording_failure(summary)
     if op_samples == 0:
         summary["operator_connected"] = False
         failed = (f"the operator {args.operator} never delivered a sample during the session "

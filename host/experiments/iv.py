@@ -41,7 +41,7 @@ from host.recording.recorder import read_recording
 from host.session.config import SessionConfig
 from host.session.live_view import LiveView
 from host.session.loop import Progress, TeleopSession
-from host.session.runner import SessionHooks, run_recorded
+from host.session.runner import SessionHooks, recording_failure, run_recorded
 from host.session.teams import open_team, team_config
 from host.session.thimble_services import (
     ThimbleServices,
@@ -210,6 +210,9 @@ def pad_share(s: dict[str, Any]) -> dict[str, Any]:
 def failures(m: dict[str, Any]) -> list[str]:
     """Everything that went wrong in an (iv) run, one sentence each."""
     out = []
+    lost = recording_failure(m.get("session", {}))
+    if lost:
+        out.append(lost)
     if m.get("object_dropped"):
         out.append("the object was dropped")
     share = m.get("pad_force_min_share")

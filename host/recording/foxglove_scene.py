@@ -8,14 +8,16 @@ Two channels are added to a session recording next to the session's own (docs/re
   and cubes), one for the object and one for the table, in frame ``world``.
 
 Both are JSON messages with JSON schemas named as Foxglove names them, written from the team's
-current MuJoCo state whenever the session records ``/robots/state`` (decimated to
-``tf_hz`` / ``scene_hz`` of session time). :class:`SceneRecorder` wraps a
-:class:`~host.recording.recorder.Recorder` to do that without the session knowing about it.
+current MuJoCo state whenever the session records ``/robots/state`` (decimated to ``tf_hz``,
+50 Hz, and ``scene_hz``, 10 Hz, of session time). :class:`SceneRecorder` wraps a recorder to do
+that without the session knowing about it: the session loop only copies the poses, and the
+recorder process (``host.recording.process``) turns them into messages.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -83,90 +85,151 @@ def _vec(p: Any) -> dict[str, float]:
     return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
 
 
-class MujocoScene:
-    """Foxglove messages of a MuJoCo model's current state (``model``, ``data``)."""
+@dataclass(frozen=True)
+class SceneLayout:
+    """What of a MuJoCo model the scene needs, read once (plain data: it crosses to the
+    recorder process): the bodies and their entities, and each drawn geom's shape."""
 
-    def __init__(self, model: Any, data: Any) -> None:
-        import mujoco
+    bodies: tuple[tuple[int, str], ...]  # (body id, name), the world left out
+    geoms: tuple[tuple[int, str, str, tuple[float, ...], dict[str, float]], ...]
+    # (geom id, entity, kind "cube" | "sphere" | "cylinder", size [m] (x, y, z), colour)
 
-        self.model, self.data = model, data
-        self._mj = mujoco
-        self.bodies = [(i, model.body(i).name or f"body{i}") for i in range(1, model.nbody)]
+    @classmethod
+    def from_model(cls, model: Any) -> SceneLayout:
+        import mujoco  # deferred: only a MuJoCo team has a scene
+
+        T = mujoco.mjtGeom
+        bodies = tuple((i, model.body(i).name or f"body{i}") for i in range(1, model.nbody))
         # entity of a body: "r0" for r0_*, else the body's own name
-        self.entity_of = {i: (name.split("_", 1)[0] if "_" in name else name)
-                          for i, name in self.bodies}
-        self.entity_of[0] = "table"
-
-    def frame_transforms(self, ns: int) -> dict[str, Any]:
-        d = self.data
-        ts = stamp(ns)
-        return {"transforms": [
-            {"timestamp": ts, "parent_frame_id": WORLD, "child_frame_id": name,
-             "translation": _vec(d.xpos[i]), "rotation": _quat_wxyz(d.xquat[i])}
-            for i, name in self.bodies]}
-
-    def scene_update(self, ns: int) -> dict[str, Any]:
-        m, d, mj = self.model, self.data, self._mj
-        T = mj.mjtGeom
-        ents: dict[str, dict[str, Any]] = {}
-        q = np.zeros(4)
-        for g in range(m.ngeom):
-            kind = int(m.geom_type[g])
-            if kind == int(T.mjGEOM_PLANE):
-                continue
-            ent = ents.setdefault(self.entity_of.get(int(m.geom_bodyid[g]), "world"), {
-                "cubes": [], "spheres": [], "cylinders": []})
-            mj.mju_mat2Quat(q, d.geom_xmat[g])
-            pose = {"position": _vec(d.geom_xpos[g]), "orientation": _quat_wxyz(q)}
-            r, g_, b, a = (float(x) for x in m.geom_rgba[g])
-            color = {"r": r, "g": g_, "b": b, "a": a if a > 0 else 1.0}
-            s = m.geom_size[g]
+        entity_of = {i: (name.split("_", 1)[0] if "_" in name else name) for i, name in bodies}
+        entity_of[0] = "table"
+        geoms = []
+        for g in range(model.ngeom):
+            kind = int(model.geom_type[g])
+            sz = [float(x) for x in model.geom_size[g]]
             if kind == int(T.mjGEOM_BOX):
-                ent["cubes"].append({"pose": pose, "size": _vec(2 * s), "color": color})
+                shape, size = "cube", (2 * sz[0], 2 * sz[1], 2 * sz[2])
             elif kind == int(T.mjGEOM_SPHERE):
-                ent["spheres"].append({"pose": pose, "size": _vec([2 * s[0]] * 3),
-                                       "color": color})
+                shape, size = "sphere", (2 * sz[0],) * 3
             elif kind in (int(T.mjGEOM_CAPSULE), int(T.mjGEOM_CYLINDER)):
-                length = 2 * s[1] + (2 * s[0] if kind == int(T.mjGEOM_CAPSULE) else 0.0)
-                ent["cylinders"].append({"pose": pose, "size": _vec([2 * s[0], 2 * s[0],
-                                                                     length]),
-                                         "bottom_scale": 1.0, "top_scale": 1.0,
-                                         "color": color})
-        ts = stamp(ns)
-        return {"deletions": [], "entities": [
-            {"timestamp": ts, "frame_id": WORLD, "id": name, "lifetime": {"sec": 0, "nsec": 0},
-             "frame_locked": False, "metadata": [], "arrows": [], "lines": [],
-             "triangles": [], "texts": [], "models": [], **shapes}
-            for name, shapes in sorted(ents.items())]}
+                length = 2 * sz[1] + (2 * sz[0] if kind == int(T.mjGEOM_CAPSULE) else 0.0)
+                shape, size = "cylinder", (2 * sz[0], 2 * sz[0], length)
+            else:  # planes (the floor) and meshes are not drawn
+                continue
+            r, gr, b, al = (float(x) for x in model.geom_rgba[g])
+            geoms.append((g, entity_of.get(int(model.geom_bodyid[g]), "world"), shape, size,
+                          {"r": r, "g": gr, "b": b, "a": al if al > 0 else 1.0}))
+        return cls(bodies=bodies, geoms=tuple(geoms))
+
+
+def frame_transforms(layout: SceneLayout, xpos: np.ndarray, xquat: np.ndarray,
+                     ns: int) -> dict[str, Any]:
+    """``/tf``: world → body for every body; ``xpos`` (nbody, 3) [m], ``xquat`` (nbody, 4)."""
+    ts = stamp(ns)
+    return {"transforms": [
+        {"timestamp": ts, "parent_frame_id": WORLD, "child_frame_id": name,
+         "translation": _vec(xpos[i]), "rotation": _quat_wxyz(xquat[i])}
+        for i, name in layout.bodies]}
+
+
+def scene_update(layout: SceneLayout, geom_xpos: np.ndarray, geom_xquat: np.ndarray,
+                 ns: int) -> dict[str, Any]:
+    """``/scene``: one entity per arm, the object and the table; ``geom_xpos`` (ngeom, 3) [m],
+    ``geom_xquat`` (ngeom, 4) wxyz."""
+    ents: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for g, ent_name, shape, size, color in layout.geoms:
+        ent = ents.setdefault(ent_name, {"cubes": [], "spheres": [], "cylinders": []})
+        pose = {"position": _vec(geom_xpos[g]), "orientation": _quat_wxyz(geom_xquat[g])}
+        item: dict[str, Any] = {"pose": pose, "size": _vec(size), "color": color}
+        if shape == "cylinder":
+            item.update(bottom_scale=1.0, top_scale=1.0)
+        ent[shape + "s"].append(item)
+    ts = stamp(ns)
+    return {"deletions": [], "entities": [
+        {"timestamp": ts, "frame_id": WORLD, "id": name, "lifetime": {"sec": 0, "nsec": 0},
+         "frame_locked": False, "metadata": [], "arrows": [], "lines": [],
+         "triangles": [], "texts": [], "models": [], **shapes}
+        for name, shapes in sorted(ents.items())]}
+
+
+def geom_quats(geom_xmat: np.ndarray) -> np.ndarray:
+    """Unit quaternions wxyz (ngeom, 4) of row-major rotation matrices (ngeom, 9)."""
+    import mujoco  # deferred: only a MuJoCo team has a scene
+
+    out = np.empty((geom_xmat.shape[0], 4))
+    for g in range(geom_xmat.shape[0]):
+        mujoco.mju_mat2Quat(out[g], geom_xmat[g])
+    return out
+
+
+@dataclass(frozen=True)
+class SceneFrame:
+    """One sample of the scene's moving parts (copied off the MuJoCo data): what the
+    recorder process turns into ``/tf`` and, with the geoms, ``/scene``."""
+
+    t: float  # session time [s]
+    ns: int  # its log time [ns]
+    xpos: np.ndarray  # (nbody, 3)
+    xquat: np.ndarray  # (nbody, 4)
+    geom_xpos: np.ndarray | None = None  # (ngeom, 3), with a /scene update
+    geom_xmat: np.ndarray | None = None  # (ngeom, 9)
+
+
+def write_scene_frame(rec: Any, layout: SceneLayout, f: SceneFrame) -> None:
+    """Write ``f`` as ``/tf`` (and ``/scene``) on ``rec`` (a Recorder): the encoding."""
+    rec.write_json(TF_CHANNEL, f.t, frame_transforms(layout, f.xpos, f.xquat, f.ns))
+    if f.geom_xpos is not None and f.geom_xmat is not None:
+        rec.write_json(SCENE_CHANNEL, f.t, scene_update(layout, f.geom_xpos,
+                                                        geom_quats(f.geom_xmat), f.ns))
+
+
+def register_scene(rec: Any) -> None:
+    """Declare ``/tf`` and ``/scene`` on ``rec`` with Foxglove's schema names."""
+    rec.register(TF_CHANNEL, FRAME_TRANSFORMS_SCHEMA, schema_name="foxglove.FrameTransforms")
+    rec.register(SCENE_CHANNEL, SCENE_UPDATE_SCHEMA, schema_name="foxglove.SceneUpdate")
 
 
 class SceneRecorder:
-    """A Recorder that also writes ``/tf`` and ``/scene`` (module docstring) from ``team``'s
-    MuJoCo state each time ``/robots/state`` is written; everything else is the Recorder's."""
+    """A recorder that also writes ``/tf`` and ``/scene`` (module docstring) from ``team``'s
+    MuJoCo state each time ``/robots/state`` is written; everything else is the recorder's.
+
+    The loop only copies the bodies' and geoms' poses (:class:`SceneFrame`); a recorder with
+    ``write_scene`` (``host.recording.process.RecorderProcess``) encodes them in its own
+    process, any other here.
+    """
 
     def __init__(self, recorder: Any, team: Any, *, tf_hz: float = 50.0,
                  scene_hz: float = 10.0) -> None:
         self._rec = recorder
         model, data = getattr(team, "model", None), getattr(team, "data", None)
-        self._scene = MujocoScene(model, data) if model is not None else None
+        self._data = data
+        self._layout = SceneLayout.from_model(model) if model is not None else None
         self._tf_dt, self._scene_dt = 1.0 / tf_hz, 1.0 / scene_hz
         self._next_tf = self._next_scene = -math.inf
-        if self._scene is not None:
-            recorder.register(TF_CHANNEL, FRAME_TRANSFORMS_SCHEMA,
-                              schema_name="foxglove.FrameTransforms")
-            recorder.register(SCENE_CHANNEL, SCENE_UPDATE_SCHEMA,
-                              schema_name="foxglove.SceneUpdate")
+        self._remote = hasattr(recorder, "write_scene")
+        if self._layout is not None:
+            if self._remote:
+                recorder.scene_layout(self._layout)
+            else:
+                register_scene(recorder)
 
     def write(self, channel: str, t: float, message: Any) -> None:
         self._rec.write(channel, t, message)
-        if channel == "/robots/state" and self._scene is not None:
-            ns = self._rec.time_origin_ns + int(round(t * 1e9))
-            if t >= self._next_tf:
-                self._next_tf = t + self._tf_dt * 0.999
-                self._rec.write_json(TF_CHANNEL, t, self._scene.frame_transforms(ns))
-            if t >= self._next_scene:
+        d = self._data
+        if (channel == "/robots/state" and self._layout is not None and d is not None
+                and t >= self._next_tf):
+            self._next_tf = t + self._tf_dt * 0.999
+            with_geoms = t >= self._next_scene
+            if with_geoms:
                 self._next_scene = t + self._scene_dt * 0.999
-                self._rec.write_json(SCENE_CHANNEL, t, self._scene.scene_update(ns))
+            f = SceneFrame(t=t, ns=self._rec.time_origin_ns + int(round(t * 1e9)),
+                           xpos=d.xpos.copy(), xquat=d.xquat.copy(),
+                           geom_xpos=d.geom_xpos.copy() if with_geoms else None,
+                           geom_xmat=d.geom_xmat.copy() if with_geoms else None)
+            if self._remote:
+                self._rec.write_scene(f)
+            else:
+                write_scene_frame(self._rec, self._layout, f)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._rec, name)

@@ -44,6 +44,9 @@ FORMAT_NAME = "thimble-host-recording"
 FORMAT_VERSION = 2  # 2: wall-clock log times (time_origin_ns); 1: session seconds from 0
 PROFILE = ""  # no ROS profile: plain JSON channels
 OPERATOR_CHANNEL = "/operator"
+#: a message on this channel says how many messages were dropped before the recorder
+#: (host.recording.process): the recording is then incomplete
+DROPPED_CHANNEL = "/recording/dropped"
 #: the first bytes of every MCAP file
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -194,7 +197,7 @@ def time_to_ns(t: float) -> int:
     return int(round(float(t) * 1e9))
 
 
-def _check_channel(channel: str) -> None:
+def check_channel(channel: str) -> None:
     if not isinstance(channel, str) or not channel.startswith("/") or len(channel) < 2:
         raise RecordingError(f"channel {channel!r} is not allowed; allowed: a topic name "
                              "starting with '/', e.g. '/operator'")
@@ -303,7 +306,7 @@ class Recorder(RecorderBase):
         ``schema_name``: the schema's name (default: the topic, '/robots/state' →
         'robots.state'); a well-known one such as 'foxglove.FrameTransforms' lets viewers
         recognise the messages."""
-        _check_channel(channel)
+        check_channel(channel)
         with self._lock:
             self._register_locked(channel, schema, example, schema_name)
 
@@ -346,7 +349,7 @@ class Recorder(RecorderBase):
         self._write_data(channel, t, encode_json_message(message), message)
 
     def _write_data(self, channel: str, t: float, data: bytes, message: Any) -> None:
-        _check_channel(channel)
+        check_channel(channel)
         ns = self.time_origin_ns + time_to_ns(t)
         with self._lock:
             cid = self._register_locked(channel, None,
@@ -455,6 +458,10 @@ def is_complete(path: str | os.PathLike[str]) -> tuple[bool, str]:
         return False, "no valid summary and footer: the writer did not close it"
     if summary is None:
         return False, "no summary section (the writer did not close it)"
+    dropped = [cid for cid, ch in summary.channels.items() if ch.topic == DROPPED_CHANNEL]
+    if dropped:
+        return False, ("messages were dropped before they reached the recorder (see the "
+                       f"{DROPPED_CHANNEL} channel)")
     return True, ""
 
 

@@ -242,6 +242,8 @@ class TeleopSession:
                 if self._finished(t, done_at):
                     break
                 if k % div_op == 0:
+                    if self.recording is not None:
+                        self.recording.flush()  # the hand-over to the recorder never waits
                     self.pacer.period_end(t)
                     wall = self.pacer.wall()
                     if self.progress is not None and wall - last_prog >= 1.0 / cfg.progress_hz:
@@ -366,6 +368,8 @@ class TeleopSession:
             "felt_force_error_max": max((x.felt_err_max for x in th.thimbles), default=0.0),
             "events": self.events.as_list(),
         }
+        if self.recording is not None:
+            out["recording"] = self.recording.handover()
         if self._obj0 is not None:
             assert isinstance(self.team, EvaluatedTeam)
             p, _ = self.team.object_pose()

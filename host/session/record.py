@@ -48,6 +48,20 @@ class SessionRecording:
             "normals_inward": latch.normals, "p_latch": latch.p_latch, "r_o": latch.r_o,
             "config": config, "gains": gains, "object_start": object_start})
 
+    def flush(self) -> None:
+        """Hand over what the recorder holds, without waiting (a recorder process)."""
+        flush = getattr(self.rec, "flush", None)
+        if flush is not None:
+            flush()
+
+    def handover(self) -> dict[str, Any]:
+        """What the recorder took and dropped so far (the session's summary)."""
+        fig = getattr(self.rec, "handover", None)
+        out: dict[str, Any] = dict(fig()) if fig is not None else {"dropped": {},
+                                                                   "dropped_total": 0}
+        out["messages"] = sum(self.rec.counts.values())
+        return out
+
     def event(self, t: float, kind: str, info: dict[str, Any]) -> None:
         self.rec.write("/session/events", t, {"t": t, "kind": kind, **info})
 

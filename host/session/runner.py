@@ -21,12 +21,13 @@ from host.bridge.client import ThimbleClient
 from host.operators.base import OperatorSource
 from host.recording.foxglove_scene import SceneRecorder
 from host.recording.process import RecorderProcess
+from host.recording.recorder import RecordingError
 from host.session.config import SessionConfig
 from host.session.live_view import LiveView, LiveViewRecorder
 from host.session.loop import Progress, TeleopSession
 from host.team.interface import RobotTeam
 
-__all__ = ["SessionHooks", "run_recorded"]
+__all__ = ["SessionHooks", "run_recorded", "recording_failure"]
 
 
 @dataclass(frozen=True)
@@ -49,17 +50,48 @@ def _sigint_stops(session: TeleopSession) -> Iterator[None]:
         signal.signal(signal.SIGINT, old)
 
 
+@contextlib.contextmanager
+def _recording_errors(summary: dict[str, Any]) -> Iterator[None]:
+    """A recording that fails when it closes (messages dropped, the recorder process gone)
+    does not undo the session: the error goes into the summary (``recording.error``,
+    ``recording.complete``), which the commands report as a failure."""
+    try:
+        yield
+    except RecordingError as exc:
+        if not summary:  # the session never ran: nothing to report but the error
+            raise
+        rec = summary.setdefault("recording", {})
+        rec["error"] = str(exc)
+        rec["complete"] = False
+    else:
+        if "recording" in summary:
+            summary["recording"].setdefault("complete",
+                                            not summary["recording"].get("dropped_total"))
+
+
+def recording_failure(summary: dict[str, Any]) -> str | None:
+    """One sentence when the session's recording lost data or failed (None: it is whole)."""
+    rec = summary.get("recording")
+    if not isinstance(rec, dict) or rec.get("complete", True):
+        return None
+    n = rec.get("dropped_total") or 0
+    why = rec.get("error") or ""
+    return (f"the recording is incomplete: {n} message(s) dropped in the hand-over to the "
+            f"recorder {rec.get('dropped') or {}}" + (f"; {why}" if why else ""))
+
+
 def run_recorded(team: RobotTeam, operator: OperatorSource,
                  clients: Mapping[str, ThimbleClient], cfg: SessionConfig,
                  record: Path | None, hooks: SessionHooks | None = None) -> dict[str, Any]:
     """Run one session (recorded into ``record`` unless None); returns its summary."""
     hooks = hooks or SessionHooks()
     view = None
+    summary: dict[str, Any] = {}
     rec_cm: contextlib.AbstractContextManager[Any] = (
         RecorderProcess(record, metadata=dict(hooks.metadata)) if record is not None
         else contextlib.nullcontext())
     try:
-        with rec_cm as rec:
+        with _recording_errors(summary), rec_cm as rec:
             if rec is not None:  # + the team and object on Foxglove's /tf and /scene
                 rec = SceneRecorder(rec, team)
             view = hooks.view_factory(team) if hooks.view_factory is not None else None
@@ -73,7 +105,7 @@ def run_recorded(team: RobotTeam, operator: OperatorSource,
                 if hooks.during is not None:
                     th = threading.Thread(target=hooks.during, args=(sess,), daemon=True)
                     th.start()
-                summary = sess.run()
+                summary.update(sess.run())
                 if th is not None:
                     th.join(5.0)
         return summary

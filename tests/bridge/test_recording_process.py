@@ -16,7 +16,14 @@ from mcap.reader import make_reader
 
 from host.operators.scripted import ScriptedOperator, ScriptedParams
 from host.recording.process import RecorderProcess
-from host.recording.recorder import Recorder, RecordingError, read_metadata, read_recording
+from host.recording.recorder import (
+    DROPPED_CHANNEL,
+    Recorder,
+    RecordingError,
+    is_complete,
+    read_metadata,
+    read_recording,
+)
 
 
 def _session_like(rec: Recorder | RecorderProcess) -> None:
@@ -64,10 +71,11 @@ def test_errors_are_named_and_raised(tmp_path) -> None:
         rp.write("/a", 0.0, {"x": 1})
         rp.write("/a", 0.1, {"x": object()})  # pickles, but cannot be recorded as JSON
         deadline = time.monotonic() + 30.0
-        with pytest.raises(RecordingError, match="/a: .*cannot be recorded as JSON"):
-            while time.monotonic() < deadline:  # raised by a later call once reported
-                rp.write("/a", 0.2, {"x": 2})
-                time.sleep(0.01)
+        while rp.error is None and time.monotonic() < deadline:  # reported by the child
+            rp.write("/a", 0.2, {"x": 2})
+            rp.flush()
+            time.sleep(0.01)
+        assert rp.error is not None and "/a: " in rp.error and "recorded as JSON" in rp.error
     finally:
         with pytest.raises(RecordingError, match="cannot be recorded as JSON"):
             rp.close()
@@ -85,7 +93,8 @@ def test_the_child_finishes_the_file_when_the_parent_is_killed(tmp_path) -> None
         rp = RecorderProcess({str(path)!r})
         for k in range(200):
             rp.write("/a", 0.01 * k, {{"k": k}})
-        print(rp._proc.pid, flush=True)
+        rp.flush()
+        print(rp.pid, flush=True)
         time.sleep(60)
     """)
     parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
@@ -117,3 +126,66 @@ def test_the_child_finishes_the_file_when_the_parent_is_killed(tmp_path) -> None
                 os.kill(child, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+
+
+def _big(k: int) -> dict:
+    return {"k": k, "blob": np.arange(128, dtype=float) + k}  # ≈ 1.3 kB pickled
+
+
+@pytest.mark.timeout(120)  # a writer that blocked on the stopped child would hang here
+def test_a_stopped_recorder_never_blocks_the_writer_and_its_losses_are_counted(tmp_path) -> None:
+    """SIGSTOP the child: the pipe fills, the hand-over holds up to max_pending_bytes, then
+    drops and counts; every write returns at once; close names the loss and the file says it
+    is incomplete."""
+    path = tmp_path / "s.mcap"
+    rp = RecorderProcess(path, max_pending_bytes=1 << 20, close_timeout_s=30.0)
+    n = 4000  # ≈ 5 MB: more than the pipe and the 1 MiB hand-over hold
+    try:
+        for k in range(50):
+            rp.write("/a", 0.001 * k, _big(k))
+        rp.flush()
+        os.kill(rp.pid, signal.SIGSTOP)
+        slowest = 0.0
+        for k in range(50, n):
+            t0 = time.perf_counter()
+            rp.write("/a", 0.001 * k, _big(k))
+            slowest = max(slowest, time.perf_counter() - t0)
+        rp.flush()
+        fig = rp.handover()
+        assert fig["dropped_total"] > 0, fig
+        assert fig["pending_bytes"] <= 1 << 20, fig
+        assert rp.counts["/a"] + rp.dropped["/a"] == n
+    finally:
+        os.kill(rp.pid, signal.SIGCONT)
+        with pytest.raises(RecordingError, match=r"message\(s\) dropped in the hand-over"):
+            rp.close()
+    # what was taken is in the file; the loss is written into it, and it reads incomplete
+    rec = read_recording(path)
+    assert len(rec["/a"]) == rp.counts["/a"]
+    assert rec[DROPPED_CHANNEL][0][1]["total"] == sum(rp.dropped.values())
+    complete, why = is_complete(path)
+    assert not complete and "dropped" in why
+    print(f"slowest write while the recorder was stopped: {1e3 * slowest:.2f} ms")
+
+
+@pytest.mark.timeout(120)
+def test_a_killed_recorder_costs_the_writer_nothing_and_is_named(tmp_path) -> None:
+    path = tmp_path / "k.mcap"
+    rp = RecorderProcess(path)
+    for k in range(20):
+        rp.write("/a", 0.001 * k, _big(k))
+    rp.flush()
+    os.kill(rp.pid, signal.SIGKILL)
+    deadline = time.monotonic() + 30.0
+    k = 20
+    while rp.handover()["recorder_gone"] is None and time.monotonic() < deadline:
+        rp.write("/a", 0.001 * k, _big(k))  # never raises: the session goes on
+        rp.flush()
+        k += 1
+    fig = rp.handover()
+    assert fig["recorder_gone"] is not None and "gone" in fig["recorder_gone"], fig
+    rp.write("/a", 0.001 * k, _big(k))
+    assert rp.dropped["/a"] >= 1
+    with pytest.raises(RecordingError, match="dropped in the hand-over.*gone"):
+        rp.close()
+    assert not is_complete(path)[0]
