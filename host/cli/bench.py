@@ -29,6 +29,7 @@ import json
 import logging
 import platform
 import sys
+from pathlib import Path
 
 import numpy as np
 from pi_thimble.errors import ConfigError
@@ -54,6 +55,22 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0, help="seed of the random observations")
     c.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     c.set_defaults(func=run_control)
+    ses = targets.add_parser(
+        "session", help="the real session (emulated thimbles, recording), paced and flat out: "
+        "time per stage and control period, loop duty, real-time factor",
+        description="Run the whole (iv) system per team size N, paced to the wall clock and "
+        "flat out, and print where the loop's time goes (docs/benchmarks.md).")
+    ses.add_argument("--robots", default="2,4,6,8", help="comma-separated N, 2..8 "
+                     "(default 2,4,6,8)")
+    ses.add_argument("--duration", type=float, default=None, metavar="S",
+                     help="session time per run [s] (default: the whole pick and place)")
+    ses.add_argument("--only", choices=("paced", "flat"), default=None,
+                     help="run only the paced or only the flat-out sessions")
+    ses.add_argument("--seed", type=int, default=0, help="noise, tremor and finger seed")
+    ses.add_argument("--out", type=Path, default=None,
+                     help="keep the recordings here (default: a temporary folder)")
+    ses.add_argument("--json", action="store_true", help="print one JSON object")
+    ses.set_defaults(func=run_session_bench)
     lat = targets.add_parser(
         "latency", help="state and command latency against a raw Zenoh round trip",
         description="Start the device service over the emulator in its own process (or use "
@@ -229,3 +246,35 @@ def _cpus() -> int | None:
     import os
 
     return os.cpu_count()
+
+
+def run_session_bench(args: argparse.Namespace) -> int:
+    """`bench session`: 0 when it ran (the figures printed), 2 for bad arguments."""
+    from host.ops.bench_session import bench_session  # deferred: the whole session stack
+
+    try:
+        robots = [int(x) for x in str(args.robots).split(",") if x.strip()]
+    except ValueError:
+        robots = []
+    if not robots or any(not 2 <= n <= ROBOTS_MAX for n in robots):
+        raise ConfigError("--robots", args.robots, f"comma-separated integers 2..{ROBOTS_MAX}")
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError("--duration", args.duration, "a number of seconds > 0")
+    r = bench_session(robots, paced=args.only != "flat", flat=args.only != "paced",
+                      duration=args.duration, seed=args.seed, out_dir=args.out)
+    if args.json:
+        print(json.dumps(_finite_or_null(r), allow_nan=False))
+        return 0
+    cols = ("team", "law", "mappings", "thimble_io", "operator", "recording", "live_view",
+            "other")
+    print(f"{'N':>2} {'mode':<6} {'RT':>5} {'duty50':>6} {'duty99':>6} {'late':>4} "
+          + " ".join(f"{c[:9]:>9}" for c in cols) + f" {'book/core':>9}")
+    for x in r["runs"]:
+        us = x["stages_us_per_control_period"]
+        print(f"{x['robots']:>2} {'paced' if x['paced'] else 'flat':<6} "
+              f"{x['realtime_factor']:>5.2f} {x['duty_p50']:>6.2f} {x['duty_p99']:>6.2f} "
+              f"{x['late_ticks']:>4} " + " ".join(f"{us.get(c, 0.0):>9.1f}" for c in cols)
+              + f" {x['bookkeeping_over_team_and_law']:>9.3f}")
+    print("stages: µs per 1 ms control period; book/core: everything but team and law over "
+          f"team + law; machine {r['machine']}")
+    return 0

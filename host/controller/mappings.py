@@ -75,6 +75,9 @@ def circumsphere(points: np.ndarray) -> tuple[np.ndarray, float]:
     p0 = points[0]
     if points.shape[0] == 1:
         return p0.copy(), 0.0
+    if points.shape[0] == 2:  # the midpoint: the diametral sphere (no solve needed)
+        c = 0.5 * (p0 + points[1])
+        return c, float(np.linalg.norm(p0 - c))
     D = points[1:] - p0  # (k−1, 3)
     G = D @ D.T
     rhs = 0.5 * np.sum(D * D, axis=1)
@@ -94,6 +97,9 @@ def min_enclosing_sphere(points: np.ndarray, tol: float = 1e-9) -> VirtualObject
         raise ControllerError(f"fingertips: M = {m}; allowed: 2 <= M <= {_MAX_POINTS}")
     if not np.all(np.isfinite(P)):
         raise ControllerError("fingertips contain NaN or inf; allowed: finite positions [m]")
+    if m == 2:  # two fingertips: the sphere on their midpoint
+        c, r = circumsphere(P)
+        return VirtualObject(centre=c, radius=r, support=(0, 1))
     best: VirtualObject | None = None
     scale = max(1.0, float(np.abs(P).max()))
     for k in (2, 3, 4):
@@ -143,7 +149,10 @@ def virtual_object_twist(points: np.ndarray, velocities: np.ndarray,
         rho = P - vo.centre
         u = V - cdot
         Ihat = np.sum(rho * rho) * np.eye(3) - rho.T @ rho
-        w = np.linalg.pinv(Ihat, rcond=1e-6) @ np.sum(np.cross(rho, u), axis=0)
+        rx, ry, rz = rho.T
+        ux, uy, uz = u.T
+        moment = np.array([ry @ uz - rz @ uy, rz @ ux - rx @ uz, rx @ uy - ry @ ux])  # Σ ρ × u
+        w = np.linalg.pinv(Ihat, rcond=1e-6) @ moment
     return np.concatenate([cdot, w]), float(rdot), vo
 
 
@@ -180,15 +189,17 @@ class ForwardCommand:
 def forward_mapping(fingertips: np.ndarray, velocities: np.ndarray, p_robots: np.ndarray,
                     object_centre: np.ndarray | None = None, r_o: float | None = None,
                     hand_omega: np.ndarray | None = None, scale_c: float = 1.0,
-                    min_radius: float = 0.005) -> ForwardCommand:
+                    min_radius: float = 0.005,
+                    vo: VirtualObject | None = None) -> ForwardCommand:
     """(26)–(30): fingertip motion -> v_c^d, v_r^d for N robots.
 
     fingertips, velocities # (M, 3) [m], [m/s]; p_robots # (N, 3) [m] end-effector positions;
     object_centre [m] defaults to the mean of p_robots; r_o [m] defaults to the mean distance
     of the end effectors from it; scale_c scales v_c^d (1 in the paper); r_vo is floored at
-    min_radius [m] in s_d so that touching fingertips cannot blow up the scaling.
+    min_radius [m] in s_d so that touching fingertips cannot blow up the scaling; ``vo``: the
+    fingertips' virtual object if already known (:func:`min_enclosing_sphere`).
     """
-    v_vo, dr, vo = virtual_object_twist(fingertips, velocities, hand_omega)
+    v_vo, dr, vo = virtual_object_twist(fingertips, velocities, hand_omega, vo)
     P = np.asarray(p_robots, dtype=float)
     c_o = P.mean(axis=0) if object_centre is None else np.asarray(object_centre, dtype=float)
     nh = normals(P, c_o)

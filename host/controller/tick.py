@@ -21,6 +21,7 @@ noise is drawn once per period whoever drives the tick.
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,12 +67,17 @@ class ControlTick:
         self.out: ControlOutput | None = None  #: the last period's output
         #: wrist F/T tare [N; N m] subtracted from h^m of every observation taken from now on
         self.h_bias = np.zeros((team.n_robots, 6))  # (N, 6)
+        #: wall time spent so far in the law (integrator, feed-forward, (7)–(25)) and in the
+        #: team (apply, step, observe) [s] (the session's stage figures)
+        self.law_s = 0.0
+        self.team_s = 0.0
 
     def step(self, v_c_d: np.ndarray | None = None, dv_c_d: np.ndarray | None = None,
              v_r_d: np.ndarray | None = None, q_r_d: np.ndarray | None = None) -> TickResult:
         """One control period (module doc). Commands left None keep the integrator's previous
         ones (``ReferenceIntegrator.step``); ``q_r_d`` (N−1, 4) replaces the reference's
         relative orientations for this and later periods."""
+        t0 = time.perf_counter()
         ref = self.integrator.step(self.dt, v_c_d, v_r_d, dv_c_d)
         if q_r_d is not None:
             ref.q_r_d = q_r_d
@@ -85,10 +91,14 @@ class ControlTick:
         out = self.controller.step(obs, ref)
         if a_ff is not None:
             ref.dv_c_d = ref.dv_c_d - a_ff
+        t1 = time.perf_counter()
         self.team.apply(out.tau)
         self.team.step()
         self.out = out
         self.obs = self._observe()
+        t2 = time.perf_counter()
+        self.law_s += t1 - t0
+        self.team_s += t2 - t1
         return TickResult(obs=obs, out=out, ref=ref)
 
     def _observe(self) -> TeamObservation:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -267,19 +268,28 @@ class LiveViewRecorder:
     def __init__(self, recorder: Any, view: LiveView) -> None:
         self._rec = recorder
         self.view = view
+        self.spent_s = 0.0  #: wall time the view took of the recording calls [s]
 
     def write(self, channel: str, t: float, message: Any) -> None:
         if self._rec is not None:
             self._rec.write(channel, t, message)
+        t0 = time.perf_counter()
         try:
             self.view.on_record(channel, t, message)
         except Exception as exc:  # noqa: BLE001 - the view must never stop the session
             log.debug("live view: %s on %s skipped", exc, channel)
+        self.spent_s += time.perf_counter() - t0
 
     def write_operator(self, sample: Any, t: float | None = None) -> None:
         if self._rec is not None:
             self._rec.write_operator(sample, t)
+        t0 = time.perf_counter()
         self.view.on_record("/operator", sample.receipt_time if t is None else t, sample)
+        self.spent_s += time.perf_counter() - t0
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {} if self._rec is None else dict(self._rec.counts)
 
     def __getattr__(self, name: str) -> Any:
         if self._rec is None:

@@ -111,6 +111,7 @@ from host.session.ledger import StateLedger
 from host.session.operator_part import OperatorInputs, OperatorPart
 from host.session.pacing import Pacer
 from host.session.record import SessionRecording
+from host.session.stages import Stages
 from host.session.thimble_part import ThimbleInputs, ThimblePart
 from host.team.interface import EvaluatedTeam, RobotTeam
 
@@ -177,6 +178,7 @@ class TeleopSession:
         if self.cfg.realtime and self.cfg.keepalive_s > 0 and self.items:
             self.keeper = CommandKeeper(max_age_s=self.cfg.keepalive_s)
         self.ledgers: dict[str, StateLedger] = {}
+        self.stages = Stages()
 
     def request_stop(self) -> None:
         """Ask the loop to finish after the current tick (thread-safe)."""
@@ -227,6 +229,7 @@ class TeleopSession:
         last_prog = -math.inf
         done_at: float | None = None
         k, t = 0, 0.0
+        stages, clock, ctick = self.stages, Stages.clock, self.control.tick_
         try:
             while not self._stop:
                 t = self.t = k * cfg.control_dt
@@ -234,7 +237,12 @@ class TeleopSession:
                     self._operator_period(t)
                 if k % div_th == 0 and self.items:
                     self._thimble_period(t)
+                t0, team0 = clock(), ctick.team_s
                 c = self.control.tick(t)
+                t1 = clock()
+                d_team = ctick.team_s - team0
+                stages.add("team", d_team)
+                stages.add("law", t1 - t0 - d_team)
                 if self.recording is not None and k % div_rec == 0:
                     self._record_control(t, c)
                 k += 1
@@ -243,8 +251,11 @@ class TeleopSession:
                     break
                 if k % div_op == 0:
                     if self.recording is not None:
+                        t0 = clock()
                         self.recording.flush()  # the hand-over to the recorder never waits
-                    self.pacer.period_end(t)
+                        stages.add("recording", clock() - t0)
+                    busy = self.pacer.period_end(t)
+                    stages.period_end(busy, div_op)
                     wall = self.pacer.wall()
                     if self.progress is not None and wall - last_prog >= 1.0 / cfg.progress_hz:
                         last_prog = wall
@@ -254,44 +265,76 @@ class TeleopSession:
         return self.summary
 
     def _operator_period(self, t: float) -> None:
-        op, ctl, th = self.operator, self.control, self.thimbles
-        rep = op.tick(t, OperatorInputs(engaged=ctl.engaged, sigma_lf=ctl.sigma_lf(),
-                                        sigma_max=th.sigma_max()))
+        op, ctl, th, stages, clock = (self.operator, self.control, self.thimbles, self.stages,
+                                      Stages.clock)
+        t0 = clock()
+        inp = OperatorInputs(engaged=ctl.engaged, sigma_lf=ctl.sigma_lf(),
+                             sigma_max=th.sigma_max())
+        t1, map0 = clock(), op.mapping_s
+        rep = op.tick(t, inp)
+        t2 = clock()
+        d_map = op.mapping_s - map0
+        stages.add("mappings", t1 - t0 + d_map)
+        stages.add("operator", t2 - t1 - d_map)
         if rep.sample is not None and not th.assigned and self.items:
             th.assign(rep.sample)
-        rec = self.recording
-        if rec is not None and rep.new_sample and rep.sample is not None:
-            rec.operator_sample(t, rep.sample)
         if rep.freeze:
             ctl.freeze()
         elif rep.resume:
             ctl.resume()
         if rep.command is not None:
             ctl.set_command(rep.command)
-        if rec is not None and rep.record_command:
-            rec.command(t, ctl, op)
+        rec = self.recording
+        if rec is not None:
+            t0, lv0 = clock(), rec.live_view_s()
+            if rep.new_sample and rep.sample is not None:
+                rec.operator_sample(t, rep.sample)
+            if rep.record_command:
+                rec.command(t, ctl, op)
+            self._recorded(t0, lv0)
 
     def _thimble_period(self, t: float) -> None:
-        th, ctl, op = self.thimbles, self.control, self.operator
+        th, ctl, op, stages, clock = (self.thimbles, self.control, self.operator, self.stages,
+                                      Stages.clock)
+        t0, io0 = clock(), th.io_s
         if not th.assigned:
             th.at_rest()
+            stages.add("thimble_io", clock() - t0)
             return
         out = ctl.out
         rep = th.tick(t, ThimbleInputs(
             engaged=ctl.engaged, h_c_m=None if out is None else out.h_c_m,
             h_r_m=None if out is None else out.h_r_m, sigma_lf=ctl.sigma_lf(),
             tips=op.tips(), closing=op.closing))
+        t1 = clock()
+        d_io = th.io_s - io0
+        stages.add("thimble_io", d_io)
+        stages.add("mappings", t1 - t0 - d_io)
         src = self.source
         if np.any(np.isfinite(rep.forces)) and isinstance(src, FeedbackSink):
             src.feedback(rep.forces, t=t if op.stepped else None)
-        if self.recording is not None:
-            self.recording.thimbles(t, rep, op.closing)
+        stages.add("operator", clock() - t1)
+        rec = self.recording
+        if rec is not None:
+            t0, lv0 = clock(), rec.live_view_s()
+            rec.thimbles(t, rep, op.closing)
+            self._recorded(t0, lv0)
+
+    def _recorded(self, t0: float, lv0: float) -> None:
+        """The recording stage since ``t0``, the live view's share apart."""
+        assert self.recording is not None
+        d_lv = self.recording.live_view_s() - lv0
+        self.stages.add("live_view", d_lv)
+        self.stages.add("recording", Stages.clock() - t0 - d_lv)
 
     def _record_control(self, t: float, c: ControlSample) -> None:
-        assert self.recording is not None
-        self.recording.control(t, c, sigma=self.control.sigma_lf(),
-                               closing=self.operator.closing, load_ff=self.control.load_ff,
-                               phase=self.operator.phase, normals=self.latch.normals)
+        rec = self.recording
+        assert rec is not None
+        t0, lv0 = Stages.clock(), rec.live_view_s()
+        rec.control(t, c, sigma=self.control.sigma_lf(), closing=self.operator.closing,
+                    load_ff=self.control.load_ff, phase=self.operator.phase,
+                    normals=self.latch.normals)
+        self._recorded(t0, lv0)
 
     def _done_at(self, t: float, done_at: float | None) -> float | None:
         """When the operator said it was done (None: not yet, or a fixed duration)."""
@@ -352,6 +395,7 @@ class TeleopSession:
             "t_end_s": round(t, 4), "wall_s": round(wall, 3), "realtime": cfg.realtime,
             "realtime_factor": round(t / wall, 3) if wall > 0 else math.nan,
             **self.pacer.figures(),
+            "stages": self.stages.figures(),
             "n_robots": self.n, "operator": self.source.describe(),
             "operator_freezes": op.watch.freezes,
             "operator_frozen_time_s": round(op.watch.frozen_time, 3),

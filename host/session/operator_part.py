@@ -21,7 +21,7 @@ import numpy as np
 from host.controller import quaternion as quat
 from host.controller.filters import Butterworth
 from host.controller.grasp import as_pure_squeeze
-from host.controller.mappings import ForwardCommand, forward_mapping
+from host.controller.mappings import ForwardCommand, forward_mapping, min_enclosing_sphere
 from host.controller.rendering import closing_scale
 from host.operators.base import OperatorSample, OperatorSource, SteppedSource
 from host.session.config import SessionConfig
@@ -83,6 +83,7 @@ class OperatorPart:
         self._lp_w: Butterworth | None = None
         self._prev_hand: tuple[float, np.ndarray] | None = None
         self._v_c_f_prev: np.ndarray | None = None
+        self.mapping_s = 0.0  #: wall time spent in the forward mapping so far [s]
 
     # -- the period
     def tick(self, t: float, inp: OperatorInputs) -> OperatorReport:
@@ -114,7 +115,9 @@ class OperatorPart:
         if v_tips is None:
             return OperatorReport(sample, True, True, None, freeze=False, resume=resume,
                                   record_command=False)
+        t0 = time.perf_counter()
         self.command = self.forward(t, sample, v_tips, inp)
+        self.mapping_s += time.perf_counter() - t0
         return OperatorReport(sample, True, True, self.command, freeze=False, resume=resume,
                               record_command=True)
 
@@ -160,8 +163,10 @@ class OperatorPart:
         v_r_tips = self._lp_r(v_tips)
         tips = sample.fingertips
         omega = self._hand_omega(sample)
-        fc = forward_mapping(tips, v_c_tips, latch.p_latch, r_o=latch.r_o, hand_omega=omega)
-        fr = forward_mapping(tips, v_r_tips, latch.p_latch, r_o=latch.r_o)
+        vo = min_enclosing_sphere(tips)  # one virtual object for both mappings
+        fc = forward_mapping(tips, v_c_tips, latch.p_latch, r_o=latch.r_o, hand_omega=omega,
+                             vo=vo)
+        fr = forward_mapping(tips, v_r_tips, latch.p_latch, r_o=latch.r_o, vo=vo)
         if self.s_d is None:
             self.s_d = float(fr.s_d)
             log.info("s_d = r_o / r_vo = %.4f / %.4f = %.3f (held)", latch.r_o, fr.r_vo,

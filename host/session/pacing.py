@@ -51,10 +51,12 @@ class Pacer:
         """Wall time since :meth:`start` [s]."""
         return self._clock() - self.wall0
 
-    def period_end(self, t: float) -> None:
-        """The pacing decision after the period that ends at session time ``t`` [s]."""
+    def period_end(self, t: float) -> float:
+        """The pacing decision after the period that ends at session time ``t`` [s]; returns
+        the period's work [s] (sleep excluded)."""
         now = self._clock()
-        self.busy.append(now - self._busy_t0)
+        busy = now - self._busy_t0
+        self.busy.append(busy)
         if self.realtime:
             lag = now - self._pace0 - t
             sleep_s, stall_s = pace(lag, self.jitter_s)
@@ -70,6 +72,7 @@ class Pacer:
                 if stall_s > LATE_S:
                     self.late_ticks += 1
         self._busy_t0 = self._clock()
+        return busy
 
     def figures(self) -> dict[str, Any]:
         return {"max_lag_s": round(self.lag_max, 4), "late_ticks": self.late_ticks,

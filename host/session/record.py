@@ -59,8 +59,12 @@ class SessionRecording:
         fig = getattr(self.rec, "handover", None)
         out: dict[str, Any] = dict(fig()) if fig is not None else {"dropped": {},
                                                                    "dropped_total": 0}
-        out["messages"] = sum(self.rec.counts.values())
+        out["messages"] = sum(getattr(self.rec, "counts", {}).values())
         return out
+
+    def live_view_s(self) -> float:
+        """Wall time the live view took of the recording calls so far [s] (0 without)."""
+        return float(getattr(self.rec, "spent_s", 0.0))
 
     def event(self, t: float, kind: str, info: dict[str, Any]) -> None:
         self.rec.write("/session/events", t, {"t": t, "kind": kind, **info})

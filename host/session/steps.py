@@ -85,19 +85,17 @@ def thimble_frames(fingertips: np.ndarray) -> np.ndarray:
     ᵗf_z > 0 and (α, β) = (0, 0) for a pure squeeze; x_i is horizontal, y_i = z_i × x_i.
     """
     tips = np.asarray(fingertips, dtype=float)
-    c = tips.mean(axis=0)
-    out = np.empty((tips.shape[0], 3, 3))
-    for i, p in enumerate(tips):
-        z = p - c
-        nz = np.linalg.norm(z)
-        z = z / nz if nz > 1e-9 else np.array([0.0, 0.0, 1.0])
-        x = np.cross([0.0, 0.0, 1.0], z)
-        if np.linalg.norm(x) < 1e-9:
-            x = np.array([1.0, 0.0, 0.0])
-        x = x / np.linalg.norm(x)
-        y = np.cross(z, x)
-        out[i] = np.column_stack([x, y, z])
-    return out
+    z = tips - tips.mean(axis=0)  # (M, 3)
+    nz = np.sqrt(np.einsum("ij,ij->i", z, z))
+    far = nz > 1e-9
+    z = np.where(far[:, None], z / np.where(far, nz, 1.0)[:, None], [0.0, 0.0, 1.0])
+    x = np.stack([-z[:, 1], z[:, 0], np.zeros(len(z))], axis=1)  # e_z × z
+    nx = np.sqrt(np.einsum("ij,ij->i", x, x))
+    side = nx >= 1e-9
+    x = np.where(side[:, None], x / np.where(side, nx, 1.0)[:, None], [1.0, 0.0, 0.0])
+    y = np.stack([z[:, 1] * x[:, 2] - z[:, 2] * x[:, 1], z[:, 2] * x[:, 0] - z[:, 0] * x[:, 2],
+                  z[:, 0] * x[:, 1] - z[:, 1] * x[:, 0]], axis=1)  # z × x
+    return np.stack([x, y, z], axis=2)  # columns x, y, z
 
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -120,6 +121,7 @@ class ThimblePart:
         self._saturated_now = False
         self._sat_run = 0
         self._last_tips: np.ndarray | None = None
+        self.io_s = 0.0  #: wall time spent reading States and sending commands so far [s]
 
     # -- set-up
     def query_limits(self) -> ThimbleLimits:
@@ -177,8 +179,10 @@ class ThimblePart:
         forces = np.full(len(self.thimbles), math.nan)
         reads = []
         for k, th in enumerate(self.thimbles):
+            t0 = time.perf_counter()
             st = th.client.poll()
             age = th.client.age()
+            self.io_s += time.perf_counter() - t0
             lost = age is None or age > cfg.thimble_stale_s
             self._watch_feedback(t, th, lost, age, dt)
             if st is not None and not lost:
@@ -318,6 +322,7 @@ class ThimblePart:
 
             def send() -> Command:
                 return client.command_force(a, b, f, ttl=ttl)
+        t0 = time.perf_counter()
         try:
             keeper = self.keeper
             if keeper is None:
@@ -329,6 +334,8 @@ class ThimblePart:
         except Exception as exc:  # noqa: BLE001 - one bad command must not stop control
             log.warning("thimble %s: command %s not sent: %s", th.name, pose, exc)
             return
+        finally:
+            self.io_s += time.perf_counter() - t0
         self.commands_sent += 1
         sent.append(CommandSent(th, cmd, f_t, clipped, asked))
 
