@@ -32,10 +32,17 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from pi_thimble.cli.common import ProgressTicker, positive
 from pi_thimble.errors import ConfigError
 
 from host.cli.common import ROBOTS_MAX
 from host.ops.bench_control import time_control, time_reference, time_ticks
+from host.ops.bench_latency import (
+    LatencyBenchError,
+    best_of,
+    format_table,
+    run_latency,
+)
 
 log = logging.getLogger(__name__)
 
@@ -181,16 +188,6 @@ def run_control(args: argparse.Namespace) -> int:
 def run_latency_cmd(args: argparse.Namespace) -> int:
     """`bench latency`: 0 when it ran (with --check: and met its goals), 1 when it could not
     run (or --check and a goal missed), 2 for bad arguments."""
-    from pi_thimble.cli.common import ProgressTicker, positive
-    from pi_thimble.errors import ConfigError
-
-    from host.ops.bench_latency import (
-        LatencyBenchError,
-        best_of,
-        format_table,
-        run_latency,
-    )
-
     positive("--seconds", args.seconds, unit="s")
     if not 1.0 <= args.rate <= 500.0:
         raise ConfigError("--rate", args.rate, "1..500 Hz")

@@ -10,15 +10,19 @@ import threading
 import time
 from typing import Any
 
+from pi_thimble.cli.common import can_problem, serial_port_problem
+from pi_thimble.errors import ConfigError, ThimbleError
+from pi_thimble.zenoh_config import add_zenoh_arguments
+
+from host.bridge.bridge import Bridge, link_kind
 from host.bridge.zenoh_args import DEFAULT_PREFIX, DEVICE_ENDPOINTS, zenoh_config
+from host.cli.common import zenoh_session
 
 log = logging.getLogger(__name__)
 
 
 def register(sub: Any) -> argparse.ArgumentParser:
     """Add the ``bridge`` subcommand to the dispatcher's subparsers."""
-    from pi_thimble.zenoh_config import add_zenoh_arguments
-
     p = sub.add_parser(
         "bridge", help="make a thimble on a serial port or CAN bus appear on Zenoh",
         description="Bridge one thimble on a serial port or CAN bus onto Zenoh, where it looks "
@@ -44,10 +48,6 @@ def register(sub: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Open the session and the bridge; serve until a signal; close both."""
     import zenoh
-    from pi_thimble.errors import ConfigError, ThimbleError
-
-    from host.bridge.bridge import Bridge, link_kind
-    from host.cli.common import zenoh_session
 
     if not 0 <= args.device_id <= 0xFFFF:
         raise ConfigError("--device-id", args.device_id, "an integer 0..65535")
@@ -109,9 +109,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _check_url(url: str, kind: str) -> None:
     """ConfigError (exit 2) when the URL's serial port or CAN interface is not there."""
-    from pi_thimble.cli.common import can_problem, serial_port_problem
-    from pi_thimble.errors import ConfigError
-
     if kind == "serial":
         problem = serial_port_problem(url)
     else:

@@ -12,6 +12,7 @@ from typing import Any
 
 from pi_thimble.cli.common import input_file, output_dir, output_file, positive
 from pi_thimble.errors import ConfigError, RunError
+from pi_thimble.zenoh_session import open_session
 
 __all__ = ["check_robots", "input_file", "open_zenoh", "output_dir", "output_file", "positive"]
 
@@ -55,8 +56,6 @@ def open_zenoh(conf: Any) -> Any:
 def zenoh_session(conf: Any) -> Any:
     """``with zenoh_session(conf) as session:`` — :func:`open_zenoh`'s errors, and
     :func:`pi_thimble.zenoh_session.open_session`'s close, join and settle on the way out."""
-    from pi_thimble.zenoh_session import open_session
-
     return open_session(conf, opener=open_zenoh)
 
 

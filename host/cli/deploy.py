@@ -12,13 +12,17 @@ import sys
 from pathlib import Path, PurePosixPath
 from typing import Any
 
+from pi_thimble import config as pconfig
+from pi_thimble.config import ZenohLinkConfig
+from pi_thimble.errors import ConfigError
+from pi_thimble.security import is_loopback
+from pi_thimble.zenoh_config import add_zenoh_arguments
+
+from host.ops.deploy import INIT_SYSTEMS, DeployError, DeployOptions, Layout, SshTarget, deploy
+
 
 def register(sub: Any) -> argparse.ArgumentParser:
     """Add the ``deploy`` subcommand to the dispatcher's subparsers."""
-    from pi_thimble.zenoh_config import add_zenoh_arguments
-
-    from host.ops.deploy import INIT_SYSTEMS
-
     p = sub.add_parser(
         "deploy",
         help="install or update pi-thimble on a Raspberry Pi over SSH and check it comes alive",
@@ -90,11 +94,6 @@ def register(sub: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Deploy; print each step and a summary. Exit 0 ok, 1 a step failed, 2 bad input."""
-    from pi_thimble import config as pconfig
-    from pi_thimble.errors import ConfigError
-
-    from host.ops.deploy import DeployError, DeployOptions, Layout, SshTarget, deploy
-
     def bad(msg: str) -> int:
         print(f"thimble-host deploy: {msg}", file=sys.stderr)
         return 2
@@ -157,9 +156,6 @@ def run(args: argparse.Namespace) -> int:
 def _config_warnings(cfg: Any, path: Path, host: str, *, given: bool) -> list[str]:
     """What in the device config will not work on a real Pi at ``host`` (said, not refused:
     a test target on this machine may want exactly that)."""
-    from pi_thimble.config import ZenohLinkConfig
-    from pi_thimble.security import is_loopback
-
     local = host in ("localhost", "127.0.0.1", "::1")
     out = []
     src = f"the {'given' if given else 'shipped default'} config {path}"

@@ -8,13 +8,15 @@ import sys
 import time
 from typing import Any
 
+from pi_thimble.zenoh_config import add_zenoh_arguments
+
+from host.bridge.discovery import ThimbleDirectory
 from host.bridge.zenoh_args import DEFAULT_PREFIX, DEVICE_ENDPOINTS, zenoh_config
+from host.cli.common import positive, zenoh_session
 
 
 def register(sub: Any) -> argparse.ArgumentParser:
     """Add the ``devices`` subcommand to the dispatcher's subparsers."""
-    from pi_thimble.zenoh_config import add_zenoh_arguments
-
     p = sub.add_parser(
         "devices", help="list the thimbles seen on Zenoh",
         description="Listen on Zenoh for S seconds and list every thimble seen: id, name, mode, "
@@ -58,9 +60,6 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Listen, then print what was seen. Exit 0 (also when nothing was seen)."""
-    from host.bridge.discovery import ThimbleDirectory
-    from host.cli.common import positive, zenoh_session
-
     positive("--seconds", args.seconds, unit="s")
     with zenoh_session(zenoh_config(args, connect=DEVICE_ENDPOINTS)) as session:
         with ThimbleDirectory(session, args.prefix) as directory:

@@ -19,6 +19,20 @@ import json
 import sys
 from typing import TYPE_CHECKING, Any
 
+from host.ops.pki import (
+    CA_DAYS,
+    HOST_CN,
+    LEAF_DAYS,
+    KeyStore,
+    PkiError,
+    cert_summary,
+    device_cn,
+    host_cn,
+    parse_san,
+    read_cert,
+    router_cn,
+)
+
 if TYPE_CHECKING:
     from host.ops.pki import Credentials, KeyStore
 
@@ -78,14 +92,10 @@ def register(sub: Any) -> argparse.ArgumentParser:
 
 
 def _store(args: argparse.Namespace) -> KeyStore:
-    from host.ops.pki import KeyStore
-
     return KeyStore(args.dir)
 
 
 def _report(fn: Any, args: argparse.Namespace) -> int:
-    from host.ops.pki import PkiError
-
     try:
         return int(fn(args) or 0)
     except PkiError as exc:  # refused before anything was written: a usage error
@@ -94,8 +104,6 @@ def _report(fn: Any, args: argparse.Namespace) -> int:
 
 
 def _print_creds(kind: str, cn: str, creds: Credentials) -> None:
-    from host.ops.pki import cert_summary, read_cert
-
     s = cert_summary(read_cert(creds.cert))
     print(f"{kind:8s} {cn}: {creds.cert.parent}/ (ca.pem, cert.pem, key.pem 0600); "
           f"SANs {', '.join(s['sans'])}; valid until {s['not_after']}")
@@ -103,8 +111,6 @@ def _print_creds(kind: str, cn: str, creds: Credentials) -> None:
 
 def cmd_init(args: argparse.Namespace) -> int:
     def do(a: argparse.Namespace) -> int:
-        from host.ops.pki import CA_DAYS, HOST_CN, PkiError, parse_san
-
         for san in a.host_san:  # refused before the CA is written
             try:
                 parse_san(san)
@@ -124,8 +130,6 @@ def cmd_init(args: argparse.Namespace) -> int:
 
 def cmd_issue(args: argparse.Namespace) -> int:
     def do(a: argparse.Namespace) -> int:
-        from host.ops.pki import LEAF_DAYS, PkiError, device_cn, host_cn, router_cn
-
         store = _store(a)
         kw = {"sans": a.san, "days": a.days or LEAF_DAYS, "force": a.force}
         if a.host is not None:

@@ -1,8 +1,8 @@
 """`thimble-host`: the host's command-line tool.
 
 Each subcommand lives in its own module under ``host.cli`` and exposes
-``register(subparsers) -> argparse.ArgumentParser`` (which sets ``func`` on its parser).
-A subcommand whose module is not there yet says so and exits non-zero: it never pretends.
+``register(subparsers) -> argparse.ArgumentParser`` (which sets ``func`` on its parser); only
+the module of the subcommand being run is imported.
 """
 
 from __future__ import annotations
@@ -11,6 +11,12 @@ import argparse
 import importlib
 import logging
 import sys
+
+from pi_thimble.cli.common import add_verbose_everywhere, run_command
+
+from host.controller.errors import ControllerError, GainError
+from host.operators.base import OperatorConfigError, OperatorError
+from host.recording.recorder import RecordingError
 
 #: (name, module, one-line help). Order is the order shown in --help.
 SUBCOMMANDS: list[tuple[str, str, str]] = [
@@ -34,15 +40,17 @@ SUBCOMMANDS: list[tuple[str, str, str]] = [
 ]
 
 
-def _missing(name: str, reason: str):
-    def run(args: argparse.Namespace) -> int:
-        print(f"thimble-host {name}: not implemented yet ({reason})", file=sys.stderr)
-        return 2
-
-    return run
+def _chosen(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names (its first word that is one), None if none."""
+    names = {name for name, _, _ in SUBCOMMANDS}
+    return next((a for a in argv if a in names), None)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; only the subcommand ``argv`` names is imported and registered in full
+    (each command module imports what it needs at module level, so ``--help`` and every other
+    command stay quick); the others are listed with their one-line help. ``argv`` None
+    registers every subcommand (for tools that walk the whole parser)."""
     parser = argparse.ArgumentParser(
         prog="thimble-host",
         description="Teleoperate a team of robot manipulators with wearable fingertip haptics "
@@ -52,19 +60,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help="more logging (-vv for debug); also after the subcommand")
     parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    chosen = None if argv is None else _chosen(argv)
     for name, module, help_text in SUBCOMMANDS:
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name is None or not module.startswith(exc.name):
-                raise
-            p = sub.add_parser(name, help=f"{help_text} [not implemented yet]")
-            p.add_argument("rest", nargs=argparse.REMAINDER)
-            p.set_defaults(func=_missing(name, f"module {module} is missing"))
-            continue
-        mod.register(sub)
-    from pi_thimble.cli.common import add_verbose_everywhere
-
+        if argv is None or name == chosen:
+            importlib.import_module(module).register(sub)
+        else:
+            sub.add_parser(name, help=help_text, add_help=False)
     add_verbose_everywhere(parser)
     parser.epilog = ("Exit codes: 0 the command did what it said, 1 a failure at run time, "
                      "2 a usage or configuration error. Docs: docs/cli.md.")
@@ -84,7 +85,8 @@ def _version() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
@@ -94,12 +96,6 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     # one exit-code rule for every subcommand (docs/cli.md): no traceback without -vv
-    from pi_thimble.cli.common import run_command
-
-    from host.controller.errors import ControllerError, GainError
-    from host.operators.base import OperatorConfigError, OperatorError
-    from host.recording.recorder import RecordingError
-
     return run_command(f"thimble-host {args.command}", lambda: args.func(args),
                        verbose=args.verbose,
                        usage_errors=(GainError, OperatorConfigError),

@@ -16,13 +16,16 @@ import sys
 import threading
 from typing import Any
 
+from pi_thimble.cli.common import positive
+from pi_thimble.errors import ConfigError
+from pi_thimble.zenoh_config import add_zenoh_arguments
+from pi_thimble.zenoh_session import settle_after_close
+
+from host.bridge.router import DEFAULT_LISTEN, Router, RouterError, router_config
+
 
 def register(sub: Any) -> argparse.ArgumentParser:
     """Add the ``router`` subcommand to the dispatcher's subparsers."""
-    from pi_thimble.zenoh_config import add_zenoh_arguments
-
-    from host.bridge.router import DEFAULT_LISTEN
-
     p = sub.add_parser(
         "router", help="run a Zenoh router",
         description="Run a Zenoh session in router mode that forwards between the host and the "
@@ -36,12 +39,6 @@ def register(sub: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pi_thimble.cli.common import positive
-    from pi_thimble.errors import ConfigError
-    from pi_thimble.zenoh_session import settle_after_close
-
-    from host.bridge.router import Router, RouterError, router_config
-
     positive("--status-every", args.status_every, allow_zero=True, unit="s")
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

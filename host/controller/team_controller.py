@@ -30,7 +30,8 @@ from typing import NamedTuple
 import numpy as np
 
 from host.controller import quaternion as quat
-from host.controller.dynamics import TaskDynamics
+from host.controller import subtasks as st
+from host.controller.dynamics import TaskDynamics, task_dynamics
 from host.controller.errors import ControllerError, GainError, NotLatchedError
 from host.controller.friction import FrictionCompensation
 from host.controller.grasp import (  # noqa: F401 - the grasp pieces, one import for users
@@ -45,7 +46,7 @@ from host.controller.grasp import (  # noqa: F401 - the grasp pieces, one import
 )
 from host.controller.impedance import SubtaskEnergy
 from host.controller.reference import ReferenceIntegrator, SubtaskReference
-from host.controller.subtasks import Grasp, grasp_from_poses
+from host.controller.subtasks import Grasp, f_c, f_r, grasp_from_poses
 from host.team.interface import TeamObservation
 
 __all__ = ["Gains", "SubtaskReference", "ReferenceIntegrator", "ControlOutput",
@@ -489,7 +490,6 @@ class TeamController:
         self._Ph = None if grasp.P is None else np.concatenate(list(grasp.P), axis=1)  # (3, 3N)
         self._r_o = grasp.r_o.copy()
         self._Tq = self._pose_tensor(grasp)
-        from host.controller.subtasks import f_c, f_r
         p_c, q_c = f_c(obs.p, obs.quat, grasp)
         p_r, q_r = f_r(obs.p, obs.quat, grasp)
         m = self.n - 1
@@ -721,7 +721,6 @@ class TeamController:
         is well damped for values ≪ 1 and unstable above 2. The relative inertia includes the
         lever r_k,k+1 × ω_k of (14), so it is small when wrists are light and contacts far apart.
         """
-        from host.controller import subtasks as st
         td = self.task_dynamics(obs)
         r = st.offsets_world(obs.quat, self.grasp)
         W = st.grasp_map(r)
@@ -735,5 +734,4 @@ class TeamController:
 
     def task_dynamics(self, obs: TeamObservation) -> TaskDynamics:
         """Λ_i etc. for ``obs`` with this controller's damping (not used by ``step``)."""
-        from host.controller.dynamics import task_dynamics
         return task_dynamics(obs.J, obs.Mq, self.gains.inertia_damping)

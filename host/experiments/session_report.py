@@ -48,8 +48,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from pi_thimble.protocol import Mode
 
 from host.controller.mappings import internal_force  # noqa: E402
+from host.experiments.latency_report import latency_stages
+from host.experiments.metrics import object_dropped
 from host.experiments.outcome import clean  # noqa: E402
 
 MANIPULATION = ("lift", "carry", "place")
@@ -76,8 +79,6 @@ def _nan(x: Any) -> Any:
 def _mode_value(v: Any) -> int:
     """A recorded thimble mode as its number: recordings store the name (``"ACTIVE"``), older
     ones the number."""
-    from pi_thimble.protocol import Mode
-
     return int(Mode[v]) if isinstance(v, str) else int(v)
 
 
@@ -175,8 +176,6 @@ def dropped(s: dict[str, Any], *, max_offset: float = 0.03, min_force: float = 0
     """Whether the team lost the object while holding it (host.experiments.metrics rules):
     it fell below the table, slipped > max_offset from the grasp, or a pad lost contact
     while it was off its support."""
-    from host.experiments.metrics import object_dropped
-
     if "obj_p" not in s or s["obj_p"].shape[0] != s["t"].shape[0]:
         return False
     held = window(s, MANIPULATION) & s["engaged"]
@@ -419,7 +418,6 @@ def report(rec: dict[str, list[tuple[float, dict]]], out_dir: Path, stem: str,
     s = series(rec)
     m = metrics(s)
     m["goals"] = goal_check(m) if "velocity_error_min" in m else {}
-    from host.experiments.latency_report import latency_stages
 
     m["latency"] = latency_stages(rec)  # per stage of the haptic path, per thimble
     out = Path(out_dir)

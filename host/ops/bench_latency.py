@@ -54,7 +54,11 @@ from array import array
 from typing import Any
 
 import numpy as np
+from pi_thimble.latency import PING, PONG, bench_key, decode_samples, set_process_realtime
+from pi_thimble.links.zenoh_link import ZenohLink
 from pi_thimble.net import free_port
+from pi_thimble.protocol import Command, State
+from pi_thimble.zenoh_config import make_config
 from pi_thimble.zenoh_session import join_zenoh_callback_threads
 
 from host.controller.errors import ControllerError
@@ -139,11 +143,6 @@ class _HostSide:
 
     def __init__(self, endpoint: str, prefix: str, device_id: int) -> None:
         import zenoh
-        from pi_thimble.latency import PONG, bench_key
-        from pi_thimble.links.zenoh_link import ZenohLink
-        from pi_thimble.protocol import State
-        from pi_thimble.zenoh_config import make_config
-
         self._state_cls = State
         self._pong = PONG
         self.clock = time.monotonic
@@ -184,8 +183,6 @@ class _HostSide:
             self.pong_dev.append(t_dev)
 
     def query(self, what: bytes, timeout: float) -> bytes:
-        from pi_thimble.latency import bench_key
-
         replies = self.session.get(bench_key(self.prefix, self.device_id, "samples"),
                                    payload=what, timeout=timeout)
         for reply in replies:
@@ -212,9 +209,6 @@ class _HostSide:
 def _send_loop(hs: _HostSide, seconds: float, rate_hz: float, k0: int, seq0: int,
                record: bool) -> tuple[int, int, dict[str, array]]:
     """Slots of (1 + SWEEP)/rate: a command at the slot start, a ping half a slot later."""
-    from pi_thimble.latency import PING
-    from pi_thimble.protocol import Command
-
     clock = hs.clock
     slot = (1.0 + SWEEP) / rate_hz
     cmd_seq, cmd_t, cmd_ret = array("q"), array("d"), array("d")
@@ -284,8 +278,6 @@ def run_latency(seconds: float = 10.0, rate_hz: float = 100.0, *, connect: str |
 def _in_realtime_thread(prio: int, *args: Any, **kw: Any) -> dict[str, Any]:
     """Run :func:`_run_latency` on a new thread that first switches itself to SCHED_FIFO, so
     every thread the host's Zenoh session creates from it inherits the policy."""
-    from pi_thimble.latency import set_process_realtime
-
     out: list[Any] = []
 
     def body() -> None:
@@ -306,8 +298,6 @@ def _in_realtime_thread(prio: int, *args: Any, **kw: Any) -> dict[str, Any]:
 def _run_latency(seconds: float, rate_hz: float, *, connect: str | None, hardware: str,
                  config: str | None, prefix: str, device_id: int, warmup_s: float,
                  start_timeout_s: float, realtime: int, sched: str) -> dict[str, Any]:
-    from pi_thimble.latency import decode_samples
-
     if not (seconds > 0 and math.isfinite(seconds)):
         raise LatencyBenchError(f"seconds = {seconds!r}: allowed > 0")
     if not (1.0 <= rate_hz <= 500.0):

@@ -12,6 +12,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from pi_thimble.latency import FLAG_CHANGED, FLAG_HELD, FLAG_PERIOD, FLAG_WRITTEN
 
 GOAL_P99_US = 1000.0
 GOAL_OVERHEAD = 1.5
@@ -273,8 +274,6 @@ class _Commands:
 def _commands(host: dict[str, np.ndarray], dev: dict[str, np.ndarray],
               h: Callable[[np.ndarray], np.ndarray]) -> _Commands:
     """Commands: ``t_host`` → the chip write (device times mapped to the host's by ``h``)."""
-    from pi_thimble.latency import FLAG_WRITTEN
-
     ping_sent = host["ping_t_send"]
     ih, idv = pair_by_seq(host["cmd_seq"], dev["cmd_seq"])
     flags = dev["cmd_flags"][idv].astype(np.int64)
@@ -316,8 +315,6 @@ class _States:
 def _states(host: dict[str, np.ndarray], dev: dict[str, np.ndarray],
             h: Callable[[np.ndarray], np.ndarray]) -> _States:
     """States: ``t_device`` (the period's ADC sample) → the host link's receive callback."""
-    from pi_thimble.latency import FLAG_PERIOD
-
     sflags = dev["st_flags"].astype(np.int64)
     period = (sflags & FLAG_PERIOD) != 0
     dseq = dev["st_seq"][period].astype(np.int64)
@@ -345,8 +342,6 @@ def _states(host: dict[str, np.ndarray], dev: dict[str, np.ndarray],
 def _figures(rt: _RoundTrips, cmd: _Commands, st: _States,
              host: dict[str, np.ndarray]) -> dict[str, Any]:
     """The headline figures, overhead ratios and counts (in the result's key order)."""
-    from pi_thimble.latency import FLAG_CHANGED, FLAG_HELD
-
     s_state, s_cmd, s_rtt = summary_us(st.latency), summary_us(cmd.latency), summary_us(rt.rtt)
     ratio_state = overhead_ratio(float(s_state["p50"]), float(s_rtt["p50"]))
     ratio_cmd = overhead_ratio(float(s_cmd["p50"]), float(s_rtt["p50"]))

@@ -57,6 +57,14 @@ from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any
 
+import pi_thimble
+from pi_thimble.config import CanLinkConfig, SerialLinkConfig, ZenohLinkConfig
+from pi_thimble.errors import ConfigError
+from pi_thimble.zenoh_config import make_config
+from pi_thimble.zenoh_session import open_session
+
+from host.bridge.discovery import ThimbleDirectory
+from host.bridge.zenoh_args import zenoh_config
 from host.controller.errors import ControllerError
 
 log = logging.getLogger(__name__)
@@ -163,8 +171,6 @@ def shipped_unit() -> str:
 
 def firmware_source() -> Path:
     """The ``firmware/`` folder of this checkout (where pi_thimble is installed editable)."""
-    import pi_thimble
-
     src = Path(pi_thimble.__file__).resolve().parent.parent
     if not (src / "pyproject.toml").is_file():
         raise DeployError(f"wheel: no firmware/pyproject.toml next to {src / 'pi_thimble'} "
@@ -238,8 +244,6 @@ def wheel_metadata(path: Path) -> dict[str, list[str]]:
 def extras_for(cfg: Any) -> tuple[str, ...]:
     """The pi-thimble extras a config needs: the drivers' bus libraries for ``backend = "pi"``
     and the libraries of serial / CAN links (the emulator needs none)."""
-    from pi_thimble.config import CanLinkConfig, SerialLinkConfig
-
     ex: set[str] = set()
     hw = cfg.hardware
     if hw.backend == "pi":
@@ -409,8 +413,6 @@ def check_endpoints(cfg: Any, host: str) -> tuple[str, ...]:
     """Where this host reaches the device: its Zenoh listen endpoints (an unspecified address
     0.0.0.0 / [::] replaced by the SSH host) and, for a device that connects out to a router
     or host, those endpoints too."""
-    from pi_thimble.config import ZenohLinkConfig
-
     out: list[str] = []
     for lc in cfg.links:
         if not isinstance(lc, ZenohLinkConfig):
@@ -428,8 +430,6 @@ def check_endpoints(cfg: Any, host: str) -> tuple[str, ...]:
 
 
 def _zenoh_prefix(cfg: Any) -> str | None:
-    from pi_thimble.config import ZenohLinkConfig
-
     return next((lc.prefix for lc in cfg.links if isinstance(lc, ZenohLinkConfig)), None)
 
 
@@ -500,13 +500,6 @@ def check_alive(endpoints: Sequence[str], prefix: str, device_id: int, timeout: 
     """Connect to ``endpoints`` (scouting off; the Zenoh flags in ``zenoh_args`` on top, e.g.
     --connect or --tls-dir) and wait up to ``timeout`` [s] for the device's liveliness token,
     its Info and a State; a summary dict, or None if it did not come."""
-    from pi_thimble.errors import ConfigError
-    from pi_thimble.zenoh_config import make_config
-    from pi_thimble.zenoh_session import open_session
-
-    from host.bridge.discovery import ThimbleDirectory
-    from host.bridge.zenoh_args import zenoh_config
-
     try:
         conf = (make_config(mode="peer", connect=list(endpoints)) if zenoh_args is None
                 else zenoh_config(zenoh_args, connect=tuple(endpoints)))
@@ -564,8 +557,6 @@ class _Plan:
 def _step_config(opts: DeployOptions, say: Printer, n: int) -> _Plan:
     """Step 1: the config (a single thimble or a [[thimbles]] rig), calibrations, credentials,
     extra wheels and the lock, checked before anything is copied."""
-    from pi_thimble.errors import ConfigError
-
     try:
         # one-Pi rig: a [[thimbles]] config deploys every thimble in one service
         from pi_thimble import rig as prig

@@ -43,6 +43,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from pi_thimble.zenoh_config import make_config
+
 from sim.team.errors import TeamSimError
 
 if TYPE_CHECKING:
@@ -150,7 +152,6 @@ class FaultLink:
     def __init__(self, params: FaultParams, prefix: str, listen: Sequence[str],
                  connect: Sequence[str]) -> None:
         import zenoh
-        from pi_thimble.zenoh_config import make_config
 
         self.p = params
         self.prefix = prefix

@@ -22,8 +22,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from pi_thimble.config_toml import dumps
 from pi_thimble.links.zenoh_link import ZenohLink
 from pi_thimble.net import free_port
+from pi_thimble.zenoh_config import config_from, make_config
 
 from host.bridge.client import ThimbleClient
 from host.errors import ControllerError
@@ -92,8 +94,6 @@ def service_toml(spec: ThimbleSpec, calibration_path: Path, prefix: str = DEFAUL
     ``<keys>/devices/<name>``): then it listens on ``tls/`` with mutual TLS and its ACL
     (only pt-host may command it); without it, plain TCP on loopback.
     """
-    from pi_thimble.config_toml import dumps
-
     ep = tls_endpoint(spec.endpoint) if tls_dir is not None else spec.endpoint
     link: dict[str, Any] = {"type": "zenoh", "mode": "peer", "connect": [], "listen": [ep],
                             "prefix": prefix, "multicast_scouting": False,
@@ -130,8 +130,6 @@ def rig_toml(specs: list[ThimbleSpec], workdir: Path, prefix: str = DEFAULT_PREF
     """One-Pi rig: the ``[[thimbles]]`` config of one emulated service serving every spec on
     one loopback port (the first spec's), thimble k on ADC input k and PCA9685 channels
     4k..4k+2, each with its own calibration file in ``workdir``."""
-    from pi_thimble.config_toml import dumps
-
     thimbles: list[dict[str, Any]] = []
     for k, spec in enumerate(specs):
         entry: dict[str, Any] = {
@@ -372,8 +370,6 @@ def host_zenoh_config(endpoints: list[str], keys_dir: Path | None = None) -> Any
     keys_dir: a `thimble-host keys` directory: mutual TLS as ``pt-host`` with the host's
     access control (states only from the directory's thimble certificates).
     """
-    from pi_thimble.zenoh_config import config_from, make_config
-
     if keys_dir is not None:
         import argparse
 
