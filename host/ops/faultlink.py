@@ -297,13 +297,13 @@ class FaultLink:
                     if r.ok is not None:
                         q.reply(str(r.ok.key_expr), r.ok.payload.to_bytes())
                         self.info_answered += 1
-            except Exception:  # noqa: BLE001
+            except Exception:  # noqa: BLE001 - one bad query must not stop the link
                 log.exception("info query forwarding failed")
             finally:
                 try:
                     q.drop()
-                except Exception:  # noqa: BLE001
-                    pass
+                except Exception as exc:  # noqa: BLE001 - the query is over either way
+                    log.debug("info query drop failed: %s", exc)
 
     # ------------------------------------------------------------------ results
     def stats(self) -> dict[str, Any]:
@@ -328,13 +328,13 @@ class FaultLink:
         for e in reversed(self._entities):
             try:
                 e.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
+            except Exception as exc:  # noqa: BLE001 - closing the rest matters more
+                log.debug("undeclare of %s failed: %s", e, exc)
         for s in (self.device_side, self.host_side):
             try:
                 s.close()
-            except Exception:  # noqa: BLE001
-                pass
+            except Exception as exc:  # noqa: BLE001 - as above
+                log.debug("close of a Zenoh session failed: %s", exc)
 
 
 def _write(path: Path | None, stats: dict[str, Any]) -> None:

@@ -36,6 +36,7 @@ for that (``close_timeout_s``) and kills the child if it does not finish.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import pickle
 import select
@@ -67,6 +68,8 @@ from host.recording.recorder import (
 )
 
 __all__ = ["RecorderProcess"]
+
+log = logging.getLogger(__name__)
 
 _FRAME = struct.Struct("<I")  # little-endian payload length [B]
 
@@ -358,8 +361,8 @@ class RecorderProcess(RecorderBase):
         try:
             if not self._closed:
                 self.close()
-        except Exception:  # noqa: BLE001 - nothing sensible to do at interpreter exit
-            pass
+        except Exception as exc:  # noqa: BLE001 - nothing more to do at interpreter exit
+            log.debug("recording %s: close at exit failed: %s", self.path, exc)
 
 
 # ---------------------------------------------------------------- the child

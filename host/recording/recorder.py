@@ -385,8 +385,8 @@ class Recorder(RecorderBase):
     def __del__(self) -> None:  # last resort: never leave a file without its footer
         try:
             self.close()
-        except Exception:  # noqa: BLE001 - nothing sensible to do at interpreter exit
-            pass
+        except Exception as exc:  # noqa: BLE001 - nothing more to do at interpreter exit
+            log.debug("recording %s: close at exit failed: %s", self.path, exc)
 
 
 # ---------------------------------------------------------------- reading
@@ -427,8 +427,8 @@ def time_origin_ns(path: str | os.PathLike[str]) -> int:
                     return int(r.metadata.get("time_origin_ns", 0))
                 if isinstance(r, Message):
                     break
-    except Exception:  # noqa: BLE001 - a damaged start: treat as format 1
-        pass
+    except Exception as exc:  # noqa: BLE001 - a damaged start: treat as format 1
+        log.debug("recording %s: no time origin read (%s): format 1 assumed", path, exc)
     return 0
 
 

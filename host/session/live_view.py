@@ -198,8 +198,8 @@ class LiveView:
         try:
             self.rec.flush()
             self.rec.disconnect()
-        except Exception:  # noqa: BLE001 - closing a viewer must not fail a session
-            pass
+        except Exception as exc:  # noqa: BLE001 - closing a viewer must not fail a session
+            log.debug("live view: flush/disconnect at close failed: %s", exc)
         _stop(self._viewer)
 
     def __enter__(self) -> LiveView:
