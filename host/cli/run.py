@@ -258,7 +258,7 @@ def _report(args: argparse.Namespace, summary: dict[str, Any], rec_path: Path | 
     """The recording's figures and latency added to the summary, printed (``--json``: as
     JSON); 1 when the operator never delivered a sample."""
     if rec_path is not None:
-        summary["recording"] = str(rec_path)
+        summary.setdefault("recording", {})["path"] = str(rec_path)
         summary.update(_from_recording(rec_path, figures=not args.no_figures))
     failed = recording_failure(summary)
     if op_samples == 0:
