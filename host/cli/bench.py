@@ -35,7 +35,7 @@ import numpy as np
 from pi_thimble.cli.common import ProgressTicker, positive
 from pi_thimble.errors import ConfigError
 
-from host.cli.common import ROBOTS_MAX
+from host.cli.common import ROBOTS_MAX, input_file
 from host.ops.bench_control import time_control, time_reference, time_ticks
 from host.ops.bench_latency import (
     LatencyBenchError,
@@ -198,8 +198,6 @@ def run_latency_cmd(args: argparse.Namespace) -> int:
     if not 0 <= args.device_id <= 0xFFFF:
         raise ConfigError("--device-id", args.device_id, "an integer 0..65535")
     if args.config is not None:
-        from host.cli.common import input_file
-
         input_file("--config", args.config, "a device config TOML")
     runs = []
     try:

@@ -14,6 +14,8 @@ from pi_thimble.cli.common import input_file, output_dir, output_file, positive
 from pi_thimble.errors import ConfigError, RunError
 from pi_thimble.zenoh_session import open_session
 
+from host.session.live_view import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, LiveView
+
 __all__ = ["check_robots", "input_file", "open_zenoh", "output_dir", "output_file", "positive"]
 
 ROBOTS_MIN, ROBOTS_MAX = 2, 8  # the MuJoCo team's range
@@ -82,7 +84,6 @@ def tcp_port(text: str) -> int:
 
 def add_view_arguments(p: argparse.ArgumentParser) -> None:
     """``--view`` and its ports (run, demo): the live view in Rerun's web viewer."""
-    from host.session.live_view import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT
 
     g = p.add_argument_group("live view (docs/session.md)")
     g.add_argument("--view", action="store_true",
@@ -104,8 +105,6 @@ def open_view(args: argparse.Namespace, team: Any) -> Any:
     if not getattr(args, "view", False):
         return None
     try:
-        from host.session.live_view import LiveView
-
         view = LiveView(team, web_port=args.view_port, grpc_port=args.view_data_port)
     except ImportError as exc:
         raise RunError(f"--view needs the rerun-sdk package ({exc}); install the project's "

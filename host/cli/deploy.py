@@ -13,6 +13,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from pi_thimble import config as pconfig
+from pi_thimble import rig as prig
 from pi_thimble.config import ZenohLinkConfig
 from pi_thimble.errors import ConfigError
 from pi_thimble.security import is_loopback
@@ -111,8 +112,6 @@ def run(args: argparse.Namespace) -> int:
     try:
         # refused here, before anything else (deploy() validates it again as its step 1);
         # a [[thimbles]] config (one-Pi rig) too
-        from pi_thimble import rig as prig
-
         cfg = prig.load(config_path).thimbles[0]  # what they share: backend, links
     except ConfigError as exc:
         return bad(f"config {config_path} refused, nothing was copied: {exc}")

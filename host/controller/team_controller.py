@@ -46,7 +46,14 @@ from host.controller.grasp import (  # noqa: F401 - the grasp pieces, one import
 )
 from host.controller.impedance import SubtaskEnergy
 from host.controller.reference import ReferenceIntegrator, SubtaskReference
-from host.controller.subtasks import Grasp, f_c, f_r, grasp_from_poses
+from host.controller.subtasks import (
+    Grasp,
+    J_c_consistent_blocks,
+    f_c,
+    f_r,
+    grasp_from_poses,
+    grasp_map,
+)
 from host.team.interface import TeamObservation
 
 __all__ = ["Gains", "SubtaskReference", "ReferenceIntegrator", "ControlOutput",
@@ -475,8 +482,6 @@ class TeamController:
         if self.gains.centroid_weights == "inertia":
             # P_i = the translational blocks of J_c = (WᵀMW)⁻¹WᵀM at latch, so that p_c moves
             # like the translational part of v_c = J_c v (Σ P_i = I since J_c W = I)
-            from host.controller.dynamics import task_dynamics
-            from host.controller.subtasks import J_c_consistent_blocks, grasp_map
             td = task_dynamics(obs.J, obs.Mq, self.gains.inertia_damping)
             g0 = grasp_from_poses(obs.p, obs.quat, po, q_o, w)
             r0 = np.einsum("ij,nj->ni", quat.to_matrix(quat.mul(obs.quat[0], g0.c[0])), g0.r_o)

@@ -32,6 +32,7 @@ from host.operators.base import (
     OperatorSource,
     sample_from_dict,
 )
+from host.recording.recorder import read_recording
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +40,6 @@ log = logging.getLogger(__name__)
 def load_operator_samples(path: str | os.PathLike[str], channel: str = "/operator"
                           ) -> list[tuple[float, OperatorSample]]:
     """[(log time [s], sample), ...] of one channel of a recording; bad messages skipped."""
-    from host.recording.recorder import read_recording  # lazy: recording imports base
 
     rec = read_recording(path, [channel])
     out: list[tuple[float, OperatorSample]] = []

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 import zenoh
 from pi_thimble.links.zenoh_link import DEFAULT_PREFIX as ZENOH_LINK_PREFIX
+from pi_thimble.zenoh_config import make_config
 
 from host.operators.backends import OperatorContext, ZenohSpec
 from host.operators.base import (
@@ -157,20 +158,8 @@ def decode_payload(data: bytes, *, t_rx: float = math.nan,
 
 def make_zenoh_config(connect: tuple[str, ...] = (), listen: tuple[str, ...] = (),
                       mode: str = "peer") -> zenoh.Config:
-    """A Zenoh config with explicit endpoints and multicast scouting off.
-
-    Uses pi_thimble.zenoh_config.make_config when it is available (the project's one way to
-    build a config); otherwise builds the same thing locally.
-    """
-    try:
-        from pi_thimble.zenoh_config import make_config
-    except ImportError:
-        conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps(mode))
-        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        return conf
+    """A Zenoh config with explicit endpoints and multicast scouting off (the project's one
+    way to build a config, pi_thimble.zenoh_config.make_config)."""
     return make_config(mode=mode, connect=tuple(connect), listen=tuple(listen),
                        multicast_scouting=False)
 

@@ -58,8 +58,10 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 import pi_thimble
+from pi_thimble import rig as prig
 from pi_thimble.config import CanLinkConfig, SerialLinkConfig, ZenohLinkConfig
 from pi_thimble.errors import ConfigError
+from pi_thimble.fsr import load_calibration
 from pi_thimble.zenoh_config import make_config
 from pi_thimble.zenoh_session import open_session
 
@@ -559,8 +561,6 @@ def _step_config(opts: DeployOptions, say: Printer, n: int) -> _Plan:
     extra wheels and the lock, checked before anything is copied."""
     try:
         # one-Pi rig: a [[thimbles]] config deploys every thimble in one service
-        from pi_thimble import rig as prig
-
         rig = prig.load(opts.config)
         cfg = rig.shared
     except ConfigError as exc:
@@ -586,8 +586,6 @@ def _step_config(opts: DeployOptions, say: Printer, n: int) -> _Plan:
             raise DeployError(f"--calibration {dev_id}={local}: no thimble {dev_id} in the "
                               f"config (ids: {', '.join(map(str, by_id))})")
         try:
-            from pi_thimble.fsr import load_calibration
-
             load_calibration(local)
         except ConfigError as exc:
             raise DeployError(f"--calibration {dev_id}={local}: {exc}") from exc

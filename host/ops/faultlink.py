@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from pi_thimble.zenoh_config import make_config
+from pi_thimble.zenoh_session import settle_after_close
 
 from sim.team.errors import TeamSimError
 
@@ -236,7 +237,7 @@ class FaultLink:
                     self.tokens[key] = self.host_side.liveliness().declare_token(key)
                 elif sample.kind != self._z.SampleKind.PUT and key in self.tokens:
                     self.tokens.pop(key).undeclare()
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - a callback must not raise into Zenoh
             log.exception("liveliness mirror failed")
 
     # ------------------------------------------------------------------ threads
@@ -397,7 +398,6 @@ def main(argv: list[str] | None = None) -> int:
         link.close()
         stats = link.stats()
         _write(args.stats_file, stats)
-        from pi_thimble.zenoh_session import settle_after_close
 
         settle_after_close()
     print(json.dumps(stats), flush=True)

@@ -25,7 +25,7 @@ from typing import IO, Any
 from pi_thimble.config_toml import dumps
 from pi_thimble.links.zenoh_link import ZenohLink
 from pi_thimble.net import free_port
-from pi_thimble.zenoh_config import config_from, make_config
+from pi_thimble.zenoh_config import add_zenoh_arguments, config_from, make_config
 
 from host.bridge.client import ThimbleClient
 from host.errors import ControllerError
@@ -373,7 +373,6 @@ def host_zenoh_config(endpoints: list[str], keys_dir: Path | None = None) -> Any
     if keys_dir is not None:
         import argparse
 
-        from pi_thimble.zenoh_config import add_zenoh_arguments
 
         ap = argparse.ArgumentParser()
         add_zenoh_arguments(ap)
