@@ -1,17 +1,15 @@
 """Thimble commands kept alive across short stalls of the session loop.
 
-The devices go SAFE when no valid command arrives for their watchdog time (50 ms); a busy host
-can stall the session's loop (MuJoCo, Python) for longer than that, and every such stall
-retracted the platforms in the middle of a grasp: the operator felt the force drop and
-squeezed harder. :class:`CommandKeeper` is a small thread that re-sends each thimble's last
-command (same mode, tilt, d and force set point; a new sequence number and send time) when
-the loop has not sent one for ``period_s``, but only while the loop's own last command is
-younger than ``max_age_s``: a loop that hangs longer still lets the devices go SAFE (within
-``max_age_s`` + watchdog + safe ramp ≈ 0.58 s by default; meanwhile a FORCE-mode thimble keeps
-regulating the last set point, within 0.85 × its force cap), and a host process that dies
-takes the keeper with it (the devices' 100 ms rule is unchanged). On this 2-core machine under
-other work the session stalled for up to 0.45 s in the middle of a grasp. Sends of the loop and of
-the keeper share one lock, so sequence numbers reach each device in order.
+The devices go SAFE when no valid command arrives for their watchdog time (50 ms). A short
+hiccup of the host (the scheduler, a page fault) can hold the session's loop for some tens of
+milliseconds, and each such hiccup would retract the platforms in the middle of a grasp.
+:class:`CommandKeeper` is a small thread that re-sends each thimble's last command (same mode,
+tilt, d and force set point; a new sequence number and send time) when the loop has not sent
+one for ``period_s``, but only while the loop's own last command is younger than ``max_age_s``
+(the session's ``keepalive_s``, 50 ms, at most twice the watchdog): a loop that hangs longer
+lets the devices go SAFE within max_age + watchdog + one device period ≈ 110 ms of its last
+command, and a host process that dies takes the keeper with it. Sends of the loop and of the
+keeper share one lock, so sequence numbers reach each device in order.
 """
 
 from __future__ import annotations
@@ -36,7 +34,7 @@ class _Last:
 class CommandKeeper:
     """Re-send the last command of each thimble during short loop stalls (module doc)."""
 
-    def __init__(self, period_s: float = 0.02, max_age_s: float = 0.5,
+    def __init__(self, period_s: float = 0.02, max_age_s: float = 0.05,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.period_s = period_s
         self.max_age_s = max_age_s
