@@ -7,14 +7,16 @@ dispatcher turns into one line on stderr and exit 2, before the command has chan
 from __future__ import annotations
 
 import argparse
+import contextlib
 import re
-from typing import Any
 
+import zenoh
 from pi_thimble.cli.common import input_file, output_dir, output_file, positive
 from pi_thimble.errors import ConfigError, RunError
 from pi_thimble.zenoh_session import open_session
 
 from host.session.live_view import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, LiveView
+from host.team.interface import RobotTeam
 
 __all__ = ["check_robots", "input_file", "open_zenoh", "output_dir", "output_file", "positive"]
 
@@ -28,9 +30,9 @@ def check_robots(n: int, flag: str = "--robots") -> int:
     return n
 
 
-def describe_endpoints(conf: Any) -> str:
+def describe_endpoints(conf: zenoh.Config) -> str:
     """'mode peer, connect [...], listen [...]' of a zenoh.Config (for messages)."""
-    def get(key: str) -> Any:
+    def get(key: str) -> object:
         try:
             return conf.get_json(key)
         except Exception:  # noqa: BLE001 - only for a message
@@ -40,11 +42,9 @@ def describe_endpoints(conf: Any) -> str:
             f"listen {get('listen/endpoints')}")
 
 
-def open_zenoh(conf: Any) -> Any:
+def open_zenoh(conf: zenoh.Config) -> zenoh.Session:
     """``zenoh.open(conf)``; a failure becomes RunError (exit 1) naming the endpoints and
     what to do."""
-    import zenoh
-
     try:
         return zenoh.open(conf)
     except zenoh.ZError as exc:
@@ -55,7 +55,7 @@ def open_zenoh(conf: Any) -> Any:
             "ENDPOINT`); a --listen endpoint must be a free local port") from exc
 
 
-def zenoh_session(conf: Any) -> Any:
+def zenoh_session(conf: zenoh.Config) -> contextlib.AbstractContextManager[zenoh.Session]:
     """``with zenoh_session(conf) as session:`` — :func:`open_zenoh`'s errors, and
     :func:`pi_thimble.zenoh_session.open_session`'s close, join and settle on the way out."""
     return open_session(conf, opener=open_zenoh)
@@ -97,7 +97,7 @@ def add_view_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"the viewer's data (gRPC) port (default {DEFAULT_GRPC_PORT})")
 
 
-def open_view(args: argparse.Namespace, team: Any) -> Any:
+def open_view(args: argparse.Namespace, team: RobotTeam) -> LiveView | None:
     """A LiveView for ``--view`` (None without it); the address goes to stderr. A port in use
     or a missing rerun-sdk is a RunError naming it."""
     import sys

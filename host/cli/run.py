@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import zenoh
 from pi_thimble.errors import ConfigError, RunError
 from pi_thimble.zenoh_config import add_zenoh_arguments
 
@@ -136,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         with (zenoh_session(zconf) if specs or isinstance(op_spec, ZenohSpec)
               else contextlib.nullcontext()) as zs:
             try:
-                if specs:
+                if zs is not None and specs:
                     clients = _connect_thimbles(zs, zconf, args, thimbles, specs, services)
                 operator = _open_operator(args, op_spec, zs, thimbles)
                 summary = _run_session(args, operator, clients, rec_path)
@@ -194,7 +195,7 @@ def _check_run_args(args: argparse.Namespace) -> tuple[list[tuple[str, int]], li
     return thimbles, specs, op_spec
 
 
-def _connect_thimbles(zs: Any, zconf: Any, args: argparse.Namespace,
+def _connect_thimbles(zs: zenoh.Session, zconf: zenoh.Config, args: argparse.Namespace,
                       thimbles: list[tuple[str, int]], specs: list[ThimbleSpec],
                       services: ThimbleServices | None) -> dict[str, ThimbleClient]:
     """A client per thimble once its first state arrived (RunError says what to start), and
@@ -222,7 +223,7 @@ def _connect_thimbles(zs: Any, zconf: Any, args: argparse.Namespace,
     return clients
 
 
-def _open_operator(args: argparse.Namespace, spec: Any, zs: Any,
+def _open_operator(args: argparse.Namespace, spec: object, zs: zenoh.Session | None,
                    thimbles: list[tuple[str, int]]) -> OperatorSource:
     """The operator source of ``--operator`` (on the Zenoh session ``zs`` for "zenoh")."""
     ctx = OperatorContext(seed=args.seed, zenoh_session=zs, prefix=args.prefix,

@@ -227,6 +227,17 @@ def session_metadata(time_origin_ns: int) -> dict[str, str]:
 
 # ---------------------------------------------------------------- writing
 
+@runtime_checkable
+class MessageSink(Protocol):
+    """What the session writes on: a recorder (`Recorder`, `RecorderProcess`) or a tap
+    around one (the scene, the live view)."""
+
+    def write(self, channel: str, t: float, message: Any) -> None: ...
+
+    @property
+    def counts(self) -> dict[str, int]: ...
+
+
 class RecorderBase:
     """What every recorder shares (`Recorder`, and `host.recording.process`'s one):
     the operator channel, the per-channel counts and the context manager. A subclass sets

@@ -22,7 +22,7 @@ class EventLog:
     def add_sink(self, sink: EventSink) -> None:
         self._sinks.append(sink)
 
-    def __call__(self, t: float, kind: str, **info: Any) -> None:
+    def __call__(self, t: float, kind: str, **info: object) -> None:
         self.events.append((t, kind, info))
         for sink in self._sinks:
             sink(t, kind, info)

@@ -19,14 +19,13 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
 class _Last:
-    resend: Callable[[], Any]  # sends the same command again (new seq, new t_host)
+    resend: Callable[[], object]  # sends the same command again (new seq, new t_host)
     t_loop: float  # when the loop sent it [s, monotonic]
     t_any: float  # when anyone last sent for this thimble [s, monotonic]
 
@@ -45,7 +44,7 @@ class CommandKeeper:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
-    def sent(self, name: str, resend: Callable[[], Any]) -> None:
+    def sent(self, name: str, resend: Callable[[], object]) -> None:
         """The loop sent a command for thimble ``name`` (call with :attr:`lock` held)."""
         now = self.clock()
         self._last[name] = _Last(resend, now, now)

@@ -22,7 +22,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from pi_thimble.protocol import Mode, State, StateFlags
+from pi_thimble.links.base import Link
+from pi_thimble.protocol import Message, Mode, State, StateFlags
 
 __all__ = ["StateLedger", "LedgerFigures"]
 
@@ -68,11 +69,11 @@ class StateLedger:
         self._safe_since: float | None = None
         self.sink_errors = 0
 
-    def attach(self, link: Any) -> None:
+    def attach(self, link: Link) -> None:
         """Be told every message ``link`` accepts (after its current ``on_message``)."""
         before = getattr(link, "on_message", None)
 
-        def on_message(msg: Any) -> None:
+        def on_message(msg: Message) -> None:
             if before is not None:
                 before(msg)
             if isinstance(msg, State):

@@ -102,6 +102,7 @@ import numpy as np
 from host.bridge.client import ThimbleClient
 from host.controller.team_controller import TeamController
 from host.operators.base import FeedbackSink, OperatorSource
+from host.recording.recorder import MessageSink
 from host.session.config import SessionConfig
 from host.session.control_part import ControlPart, ControlSample
 from host.session.events import EventLog, EventSink
@@ -154,7 +155,7 @@ class TeleopSession:
 
     def __init__(self, team: RobotTeam, operator: OperatorSource,
                  thimbles: Mapping[str, ThimbleClient] | None = None,
-                 config: SessionConfig | None = None, *, recorder: Any = None,
+                 config: SessionConfig | None = None, *, recorder: MessageSink | None = None,
                  progress: Callable[[Progress], None] | None = None,
                  events: EventSink | None = None) -> None:
         self.cfg = config or SessionConfig()

@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 from pi_thimble.protocol import State
 
-from host.operators.base import OperatorSample
-from host.recording.recorder import RecorderBase
+from host.operators.base import OperatorSample, OperatorSource
+from host.recording.recorder import MessageSink
 from host.session.control_part import ControlPart, ControlSample
 from host.session.latch import GraspLatch
 from host.session.operator_part import OperatorPart
@@ -30,14 +30,14 @@ __all__ = ["SessionRecording"]
 class SessionRecording:
     """The session's channels on ``recorder`` (module doc)."""
 
-    def __init__(self, recorder: RecorderBase, team: RobotTeam) -> None:
+    def __init__(self, recorder: MessageSink, team: RobotTeam) -> None:
         self.rec = recorder
         self.team = team
         self._evaluated = team if isinstance(team, EvaluatedTeam) else None
         self._clock_t = 0.0  # the loop's last session time [s] (device States' log time)
 
     # -- once
-    def info(self, *, latch: GraspLatch, operator: Any, thimbles: dict[str, int],
+    def info(self, *, latch: GraspLatch, operator: OperatorSource, thimbles: dict[str, int],
              config: dict[str, Any], gains: dict[str, Any],
              object_start: np.ndarray | None) -> None:
         disp = getattr(operator, "planned_displacement", None)

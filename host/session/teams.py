@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import Any
 
 from pi_thimble.errors import ConfigError
 
@@ -46,7 +45,7 @@ def _backend(name: str) -> TeamBackend:
         raise ConfigError("--team", name, " or ".join(TEAMS)) from None
 
 
-def team_config(name: str, n_robots: int, **fields: Any) -> Any:
+def team_config(name: str, n_robots: int, **fields: object) -> object:
     """The config of back end ``name`` for a pick-and-place session of ``n_robots`` (its
     ``pick_and_place`` constructor, with ``fields`` such as ``seed`` and ``noise``)."""
     b = _backend(name)
@@ -56,7 +55,7 @@ def team_config(name: str, n_robots: int, **fields: Any) -> Any:
     return getattr(cls, b.pick_and_place)(n_robots, **fields)
 
 
-def open_team(name: str, config: Any) -> RobotTeam:
+def open_team(name: str, config: object) -> RobotTeam:
     """The team of back end ``name`` from its ``config``."""
     b = _backend(name)
     team: RobotTeam = getattr(importlib.import_module(b.module), b.opener)(config)

@@ -18,10 +18,12 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+import zenoh
 from pi_thimble.config_toml import dumps
 from pi_thimble.links.zenoh_link import ZenohLink
 from pi_thimble.net import free_port
@@ -364,7 +366,7 @@ class ThimbleServices:
         return list(dict.fromkeys(s.endpoint for s in self.specs))  # one with one_process
 
 
-def host_zenoh_config(endpoints: list[str], keys_dir: Path | None = None) -> Any:
+def host_zenoh_config(endpoints: list[str], keys_dir: Path | None = None) -> zenoh.Config:
     """A peer config that connects to every device endpoint; no listener, no multicast.
 
     keys_dir: a `thimble-host keys` directory: mutual TLS as ``pt-host`` with the host's
@@ -381,7 +383,7 @@ def host_zenoh_config(endpoints: list[str], keys_dir: Path | None = None) -> Any
     return make_config(mode="peer", connect=endpoints, listen=(), multicast_scouting=False)
 
 
-def wait_for(predicate: Any, timeout: float, poll: float = 0.02) -> bool:
+def wait_for(predicate: Callable[[], bool], timeout: float, poll: float = 0.02) -> bool:
     """Poll ``predicate()`` until true or ``timeout`` [s] passed; returns its last value."""
     end = time.monotonic() + timeout
     while True:
@@ -392,7 +394,7 @@ def wait_for(predicate: Any, timeout: float, poll: float = 0.02) -> bool:
         time.sleep(poll)
 
 
-def open_clients(session: Any, specs: list[ThimbleSpec], prefix: str = DEFAULT_PREFIX,
+def open_clients(session: zenoh.Session, specs: list[ThimbleSpec], prefix: str = DEFAULT_PREFIX,
                  stale_after: float = 0.15, timeout: float = 20.0) -> dict[str, ThimbleClient]:
     """One ThimbleClient per spec over a shared Zenoh session; waits for every first state
     (RuntimeError names the missing ones)."""
