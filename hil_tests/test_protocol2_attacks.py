@@ -469,7 +469,7 @@ def test_a_version_1_thimble_is_refused_by_the_host(transport: str, tmp_path: Pa
             with pytest.raises(VersionMismatchError):
                 client.check_version(2.0)
             counts = client.link.stats.rejected_by_name()
-        r = subprocess.run([sys.executable, "-m", "host.controller.cli", "devices", "--seconds",
+        r = subprocess.run([sys.executable, "-m", "host.cli.main", "devices", "--seconds",
                             "1.5", "--prefix", PREFIX, *argv],
                            capture_output=True, text=True, timeout=60)
     finally:

@@ -46,7 +46,7 @@ if TYPE_CHECKING:
     from pi_thimble.links.base import Link
 
 
-def _percentile(xs: list[float], q: float) -> float:
+def percentile(xs: list[float], q: float) -> float:
     if not xs:
         return math.nan
     s = sorted(xs)
@@ -177,8 +177,8 @@ def _figures(cfg: Config, rate_hz: float, service: DeviceService, base: LoopStat
         "rate_hz": rate_hz,
         "seconds": round(wall, 3),
         "periods": st.periods - base.periods,
-        "period_jitter_us_p50": round(_percentile(jit, 50), 1),
-        "period_jitter_us_p99": round(_percentile(jit, 99), 1),
+        "period_jitter_us_p50": round(percentile(jit, 50), 1),
+        "period_jitter_us_p99": round(percentile(jit, 99), 1),
         "period_jitter_us_max": round(max(jit), 1) if jit else math.nan,
         "overruns": st.overruns - base.overruns,
         "cpu_percent": round(100.0 * cpu / wall, 2),  # whole process

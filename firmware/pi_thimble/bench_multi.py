@@ -15,9 +15,9 @@ CPU figures are user + system time of the whole process over the window [% of on
 the service phases the emulator (the emulated chips behind the SPI and I2C transfers and the
 physics they sample, which a Pi does not run: it has the real chips) is subtracted
 (``cpu_percent_service``; ``cpu_percent_service_with_chips`` subtracts the physics alone, as
-this benchmark did before, and its ratios are printed too). Printed: ``cpu_ratio_two_to_one`` (N thimbles against one; aim
-≤ 1.3), ``cpu_ratio_to_zenoh_floor`` (N thimbles against the N-link floor; aim ≤ 2),
-``overruns`` (N-thimble phase) and each thimble's period jitter p99 [ms], with the absolute
+this benchmark did before, and its ratios are printed too). Printed: ``cpu_ratio_two_to_one``
+(N thimbles against one; aim ≤ 1.3), ``cpu_ratio_to_zenoh_floor`` (N thimbles against the
+N-link floor; aim ≤ 2), ``overruns`` (N-thimble phase) and each thimble's period jitter p99 [ms], with the absolute
 figures beside them.
 """
 
@@ -32,7 +32,7 @@ import time
 from array import array
 from typing import Any
 
-from pi_thimble.bench import _percentile, free_port
+from pi_thimble.bench import free_port, percentile
 
 
 def _rig_doc(n: int, endpoint: str, rate_hz: float, realtime_priority: int) -> dict[str, Any]:
@@ -169,8 +169,8 @@ def _service(n: int, seconds: float, rate_hz: float, realtime_priority: int) -> 
         "cpu_percent_service": round(100.0 * (cpu - emu) / wall, 2),
         "cpu_percent_service_with_chips": round(100.0 * (cpu - phys) / wall, 2),
         "overruns": multi.overruns - over0,
-        "period_jitter_ms_p50": [round(_percentile(j, 50), 4) for j in jit],
-        "period_jitter_ms_p99": [round(_percentile(j, 99), 4) for j in jit],
+        "period_jitter_ms_p50": [round(percentile(j, 50), 4) for j in jit],
+        "period_jitter_ms_p99": [round(percentile(j, 99), 4) for j in jit],
         "periods": [a.periods - b.periods for a, b in zip(st, base, strict=True)],
         "commands_applied": [a.commands_applied - b.commands_applied
                              for a, b in zip(st, base, strict=True)],

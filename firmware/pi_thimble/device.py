@@ -368,7 +368,7 @@ class DeviceService:
         run() can be called again (benchmarks: warm-up, then a measured window).
         """
         self._set_realtime()
-        _set_timer_slack()
+        set_timer_slack()
         set_switch_interval()
         # Everything allocated so far (modules, drivers, sessions) lives for the whole run:
         # keep it out of the cyclic collector so a full collection never stalls a period.
@@ -799,7 +799,7 @@ def set_switch_interval() -> None:
         sys.setswitchinterval(SWITCH_INTERVAL_S)
 
 
-def _set_timer_slack() -> None:
+def set_timer_slack() -> None:
     """Timer slack ``TIMER_SLACK_NS`` for the calling (the loop's) thread, Linux only; the
     loop's sleeps to absolute deadlines then end within a few µs of the deadline instead of
     up to 50 µs after it. Elsewhere (or if prctl fails) nothing changes."""

@@ -117,7 +117,7 @@ class Hardware:
         self.close()
 
 
-def _make_adc(a: AdcConfig, spi: Any, i2c: Any) -> Adc:
+def make_adc(a: AdcConfig, spi: Any, i2c: Any) -> Adc:
     if a.chip == "mcp3008":
         return MCP3008(spi, vref=a.vref)
     # continuous conversions: an oversampled read is one register read, not a sleep per sample
@@ -184,7 +184,7 @@ def open_pi(cfg: Config, clock: Callable[[], float] = time.monotonic) -> Hardwar
     closers: list[Callable[[], None]] = []
     try:
         b = open_pi_buses(a, s, closers)
-        adc = _make_adc(a, b.spi, b.adc_i2c)
+        adc = make_adc(a, b.spi, b.adc_i2c)
         closers.append(adc.close)
         servos = _make_servos(s, b.servo_i2c, b.stream, b.pwm)
     except BaseException:
@@ -202,7 +202,7 @@ def open_emulated(cfg: Config, clock: Callable[[], float] = time.monotonic) -> H
                           faults=cfg.hardware.emulator.faults, clock=clock)
     a, s = cfg.hardware.adc, cfg.hardware.servos
     try:
-        adc = _make_adc(a, emu.spi, emu.i2c)
+        adc = make_adc(a, emu.spi, emu.i2c)
         servos = _make_servos(s, emu.i2c, emu.stream, emu.pwm)
     except BaseException:
         emu.close()

@@ -436,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
         def loop() -> None:
             try:
                 service.run(duration=a.seconds)
-            except BaseException as exc:
+            except BaseException as exc:  # noqa: BLE001 - handed to the main thread, re-raised
                 crashed.append(exc)
 
         worker = threading.Thread(target=loop, name="pi-thimble-loop")

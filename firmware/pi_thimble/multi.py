@@ -36,11 +36,11 @@ from pi_thimble.config import Config, ZenohLinkConfig
 from pi_thimble.device import (
     MAX_JITTER_SAMPLES,
     DeviceService,
-    _set_timer_slack,
     set_switch_interval,
+    set_timer_slack,
 )
 from pi_thimble.errors import ThimbleError
-from pi_thimble.hardware import Buses, Hardware, _make_adc, close_all, open_pi_buses
+from pi_thimble.hardware import Buses, Hardware, close_all, make_adc, open_pi_buses
 from pi_thimble.rig import Rig
 
 log = logging.getLogger(__name__)
@@ -113,7 +113,7 @@ def open_rig_hardware(rig: Rig, clock: Callable[[], float] = time.monotonic) -> 
         else:  # the real buses, as a single thimble's (pi_thimble.hardware.open_pi) opens them
             buses = open_pi_buses(first.hardware.adc, first.hardware.servos, closers)
         # one ADC driver: every thimble reads its input
-        adc = _make_adc(first.hardware.adc, buses.spi, buses.adc_i2c)
+        adc = make_adc(first.hardware.adc, buses.spi, buses.adc_i2c)
         closers.append(adc.close)
         servos = _servo_views(cfgs, buses.servo_i2c, buses.stream, buses.pwm)
     except BaseException:
@@ -188,7 +188,7 @@ class MultiService:
     def run(self, duration: float | None = None, shutdown: bool = True) -> None:
         """Run every thimble's periods until request_stop() (or ``duration`` [s])."""
         self.services[0]._set_realtime()
-        _set_timer_slack()
+        set_timer_slack()
         set_switch_interval()
         gc.collect()
         gc.freeze()

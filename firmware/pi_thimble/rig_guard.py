@@ -104,6 +104,6 @@ class IdGuard:
         for e in reversed(self._entities):
             try:
                 e.undeclare()
-            except Exception:  # noqa: BLE001 - closing
-                pass
+            except Exception as exc:  # noqa: BLE001 - closing: undeclare the rest regardless
+                log.debug("id guard of thimble %d: undeclare failed: %s", self.device_id, exc)
         self._entities = []

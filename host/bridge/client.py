@@ -32,7 +32,15 @@ from typing import Any
 from pi_thimble.defaults import COMMAND_TTL_S
 from pi_thimble.errors import ConfigError, LinkError, RunError
 from pi_thimble.links.base import Link
-from pi_thimble.protocol import Command, CommandMode, Info, State, validate
+from pi_thimble.protocol import (
+    PROTOCOL_VERSION,
+    Command,
+    CommandMode,
+    Info,
+    State,
+    validate,
+    version_mismatch_text,
+)
 
 log = logging.getLogger(__name__)
 
@@ -317,8 +325,6 @@ class ThimbleClient:
         protocol version (its reply, or any frame it sent, speaks that version; an Info of this
         version with another ``protocol_version``) raises :class:`VersionMismatchError`.
         """
-        from pi_thimble.protocol import PROTOCOL_VERSION, version_mismatch_text
-
         info = self.link.request_info(timeout)
         problem = self.version_problem()
         if problem is not None:

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from typing import Any
 
 from pi_thimble.config import Config
+from pi_thimble.emulator.cpu import CpuMeter
 
 log = logging.getLogger(__name__)
 
@@ -64,13 +65,11 @@ class SharedChips:
             raise
         # what the emulated chips (and the physics they sample) cost this process: the
         # benchmarks subtract it (a Pi runs the real chips instead)
-        from pi_thimble.emulator.cpu import CpuMeter
-
         self.meter = CpuMeter()
         if self.spi is not None:
             self.spi.xfer = self.meter.wrap(self.spi.xfer)
-        self.i2c.write = self.meter.wrap(self.i2c.write)
-        self.i2c.read = self.meter.wrap(self.i2c.read)
+        self.i2c.write = self.meter.wrap(self.i2c.write)  # type: ignore[method-assign]
+        self.i2c.read = self.meter.wrap(self.i2c.read)  # type: ignore[method-assign]
 
     def register(self, channel: int, analog: Callable[[int], float]) -> None:
         """Wire one thimble's divider to ADC input ``channel``."""

@@ -139,8 +139,8 @@ class SerialLink(Link):
         self._stop.set()
         try:
             self._port.cancel_read()
-        except Exception:  # noqa: BLE001 - closing: a port that cannot cancel is closed anyway
-            pass
+        except Exception as exc:  # noqa: BLE001 - closing: a port that cannot cancel is closed anyway
+            log.debug("%s: cancel_read failed: %s", self.describe(), exc)
         self._thread.join(timeout=2.0)
         self._port.close()
 
