@@ -17,8 +17,8 @@ physics they sample, which a Pi does not run: it has the real chips) is subtract
 (``cpu_percent_service``; ``cpu_percent_service_with_chips`` subtracts the physics alone, as
 this benchmark did before, and its ratios are printed too). Printed: ``cpu_ratio_two_to_one``
 (N thimbles against one; aim ≤ 1.3), ``cpu_ratio_to_zenoh_floor`` (N thimbles against the
-N-link floor; aim ≤ 2), ``overruns`` (N-thimble phase) and each thimble's period jitter p99 [ms], with the absolute
-figures beside them.
+N-link floor; aim ≤ 2), ``overruns`` (N-thimble phase) and each thimble's period jitter p99
+[ms], with the absolute figures beside them.
 """
 
 from __future__ import annotations
