@@ -154,8 +154,9 @@ def test_force_cap_retracts_and_reports(service_factory, host_factory) -> None:
 
 
 def _raw_command(device_id: int, seq: int, *, alpha: float = 0.0, d: float = 0.001,
-                 ttl: float = 1.0) -> bytes:
-    body = COMMAND_LAYOUT.pack(device_id, 0, 0, seq, time.monotonic(), alpha, 0.0, d, ttl, 0.0)
+                 ttl: float = 1.0, epoch: int = 0) -> bytes:
+    body = COMMAND_LAYOUT.pack(device_id, 0, 0, seq, time.monotonic(), alpha, 0.0, d, ttl, 0.0,
+                               epoch)
     return HEADER.pack(MAGIC, PROTOCOL_VERSION, MsgType.COMMAND, len(body)) + body
 
 
