@@ -4,20 +4,52 @@ import subprocess
 import sys
 
 
-def test_packages_import():
-    import pi_thimble  # noqa: F401
+def test_packages_import_from_this_checkout():
+    """The three packages import, and from this checkout (the editable installs of `make
+    env`), not from another copy on the path."""
+    from pathlib import Path
 
-    import host.bridge  # noqa: F401
-    import host.controller  # noqa: F401
-    import sim  # noqa: F401
+    import pi_thimble
+
+    import host.bridge
+    import host.controller
+    import sim
+
+    root = Path(__file__).resolve().parent.parent
+    for mod, where in ((pi_thimble, root / "firmware" / "pi_thimble"),
+                       (host.bridge, root / "host" / "bridge"),
+                       (host.controller, root / "host" / "controller"), (sim, root / "sim")):
+        assert Path(mod.__file__).resolve().parent == where, (mod.__name__, mod.__file__)
 
 
-def test_thimble_host_help():
+def test_thimble_host_help_lists_every_subcommand_the_readme_shows(capsys):
+    """`thimble-host --help` lists each subcommand with a one-line description, exactly the
+    set the README's command blocks use, none "not implemented yet", and each subcommand
+    answers its own --help (in this process: the same parser as the tool's)."""
+    import re
+    from pathlib import Path
+
+    import pytest
+
+    from host.cli.main import main
+
     out = subprocess.run(
         [sys.executable, "-m", "host.cli.main", "--help"],
         capture_output=True, text=True, timeout=60, check=True,
-    )
-    assert "experiment" in out.stdout and "demo" in out.stdout
+    ).stdout
+    listed = dict(re.findall(r"^    (\w+) +(\S.*)$", out, re.M))  # "    name  description"
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    shown = set(re.findall(r"^\.venv/bin/thimble-host (\w+)", readme, re.M))
+    shown |= set(re.findall(r"^\.venv/bin/thimble-host keys init && \.venv/bin/thimble-host "
+                            r"(\w+)", readme, re.M))
+    assert set(listed) == shown, (sorted(listed), sorted(shown))
+    assert all(len(d.split()) >= 3 for d in listed.values()), listed
+    assert "not implemented" not in out
+    for sub in listed:
+        with pytest.raises(SystemExit) as done:
+            main([sub, "--help"])
+        text = capsys.readouterr().out
+        assert done.value.code == 0 and f"usage: thimble-host {sub}" in text, sub
 
 
 def test_no_file_points_outside_the_repository():
