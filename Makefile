@@ -7,11 +7,25 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test env lint experiments wiring wiring-check lock clean sshd deploy pi-check mcap-node browser
+.PHONY: demo test soak env lint experiments wiring wiring-check lock clean sshd deploy pi-check \
+	mcap-node node browser systemd-analyze test-tools
 
-# openssh-server for hil_tests/test_deploy_ssh.py (the test starts its own sshd on 127.0.0.1).
-# Installed only by `make test`, only when missing and only as root; `make demo` never needs it.
+# `make test` installs, as root on a fresh Debian 12 machine, the Debian packages its tests
+# need, each only when its tool is missing, at a pinned version (the candidate, with a loud
+# warning, when the archive no longer has the pin): scripts/apt_pinned.sh. As another user it
+# says which tests will skip (and fail under CI=true, conftest.py).
+APT_PINNED := sh scripts/apt_pinned.sh
+# hil_tests/test_deploy_ssh.py: an sshd on 127.0.0.1 that the test starts itself
 SSHD_VERSION ?= 1:9.2p1-2+deb12u10
+# tests/test_live_view.py: headless Chromium and Tesseract OCR read the live view's page
+CHROMIUM_VERSION ?= 156.0.8078.159-1~deb12u1
+TESSERACT_VERSION ?= 5.3.0-2
+TESSERACT_ENG_VERSION ?= 1:4.1.0-2
+# tests/bridge/test_recording_foxglove.py: Node.js and npm run the second MCAP reader
+NODEJS_VERSION ?= 18.20.4+dfsg-1~deb12u3
+NPM_VERSION ?= 9.2.0~ds1-1
+# tests/firmware/test_systemd_unit.py: `systemd-analyze verify` and `security`
+SYSTEMD_VERSION ?= 252.39-1~deb12u2
 
 $(STAMP): requirements.lock pyproject.toml firmware/pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -24,38 +38,46 @@ env: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/thimble-host demo
 
-test: $(STAMP) sshd mcap-node browser
-	$(PY) -m pytest
+test-tools: sshd mcap-node browser systemd-analyze
 
-# Debian's Chromium (headless) and Tesseract OCR for tests/test_live_view.py, which opens the
-# live view's web page and reads the entity names it shows. Installed only by `make test`,
-# only when missing and only as root (pinned; the candidate, loudly, when a pin is gone).
-CHROMIUM_VERSION ?= 156.0.8078.149-1~deb12u1
-TESSERACT_VERSION ?= 5.3.0-2
-TESSERACT_ENG_VERSION ?= 1:4.1.0-2
+# Two phases (conftest.py): every test but the real-time ones on 2 xdist workers, then the
+# real-time ones (`realtime` marker) one at a time with nothing else of the suite beside them.
+# Both phases always run; the target fails if either failed.
+PYTEST_WORKERS ?= 2
+test: $(STAMP) test-tools
+	@rc=0; \
+	echo "== make test, phase 1 of 2: the suite but its real-time tests, $(PYTEST_WORKERS) workers"; \
+	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup -m "not realtime" || rc=$$?; \
+	echo "== make test, phase 2 of 2: the real-time tests, one at a time"; \
+	$(PY) -m pytest -p no:xdist -m realtime || rc=$$?; \
+	exit $$rc
+
+# The soak at length: hil_tests/test_soak.py with a steady window of SOAK_S seconds instead of
+# `make test`'s short one (slower leaks show); `.ci/run` runs it after `make test`.
+SOAK_S ?= 300
+soak: $(STAMP)
+	THIMBLE_SOAK_S=$(SOAK_S) $(PY) -m pytest -p no:xdist hil_tests/test_soak.py
+
 browser:
 	@if [ -x /usr/bin/chromium ] && [ -x /usr/bin/tesseract ]; then exit 0; fi; \
-	if [ "$$(id -u)" != 0 ]; then \
-	  echo "browser: chromium/tesseract missing and not root: tests/test_live_view.py will skip"; \
-	  exit 0; fi; \
-	export DEBIAN_FRONTEND=noninteractive; \
-	pkgs=""; \
-	for pv in chromium=$(CHROMIUM_VERSION) tesseract-ocr=$(TESSERACT_VERSION) \
-	          tesseract-ocr-eng=$(TESSERACT_ENG_VERSION); do \
-	  p=$${pv%%=*}; v=$${pv#*=}; \
-	  if ! apt-cache policy $$p | grep -qF " $$v "; then apt-get update -q || true; fi; \
-	  if ! apt-cache policy $$p | grep -qF " $$v "; then \
-	    v=$$(apt-cache policy $$p | sed -n 's/^ *Candidate: *//p'); \
-	    echo "WARNING: $$p $${pv#*=} is no longer in the archive; installing $$v"; fi; \
-	  pkgs="$$pkgs $$p=$$v"; done; \
-	apt-get install -y -q --no-install-recommends $$pkgs
+	$(APT_PINNED) chromium/tesseract tests/test_live_view.py chromium=$(CHROMIUM_VERSION) \
+	  tesseract-ocr=$(TESSERACT_VERSION) tesseract-ocr-eng=$(TESSERACT_ENG_VERSION)
+
+systemd-analyze:
+	@if command -v systemd-analyze >/dev/null; then exit 0; fi; \
+	$(APT_PINNED) systemd-analyze tests/firmware/test_systemd_unit.py systemd=$(SYSTEMD_VERSION)
+
+node:
+	@if command -v node >/dev/null && command -v npm >/dev/null; then exit 0; fi; \
+	$(APT_PINNED) node/npm tests/bridge/test_recording_foxglove.py \
+	  nodejs=$(NODEJS_VERSION) npm=$(NPM_VERSION)
 
 # A second, independent MCAP reader for the recording tests (tests/mcap_node: @mcap/core, the
 # TypeScript library Foxglove uses), installed from its package-lock.json (exact versions).
 MCAP_NODE := tests/mcap_node
 # (the stamp is a file of the installed package itself, so a removed node_modules reinstalls)
 MCAP_NODE_STAMP := $(MCAP_NODE)/node_modules/@mcap/support/package.json
-$(MCAP_NODE_STAMP): $(MCAP_NODE)/package.json $(MCAP_NODE)/package-lock.json
+$(MCAP_NODE_STAMP): $(MCAP_NODE)/package.json $(MCAP_NODE)/package-lock.json | node
 	@if ! command -v npm >/dev/null; then \
 	  echo "mcap-node: npm missing: tests/bridge/test_recording_foxglove.py will skip"; exit 0; fi; \
 	cd $(MCAP_NODE) && npm ci --no-audit --no-fund --ignore-scripts --loglevel=error && \
@@ -63,32 +85,11 @@ $(MCAP_NODE_STAMP): $(MCAP_NODE)/package.json $(MCAP_NODE)/package-lock.json
 
 mcap-node: $(MCAP_NODE_STAMP)
 
-# Debian's openssh-server at a pinned version (falls back to the candidate, loudly, when the
-# archive no longer has the pin). policy-rc.d answering 101 keeps apt from starting an sshd on
-# port 22 (the test runs its own on a loopback port); an existing policy-rc.d is left alone.
+# openssh-server with a policy-rc.d answering 101, so apt starts no sshd on port 22
 sshd:
 	@if [ -x /usr/sbin/sshd ]; then exit 0; fi; \
-	if [ "$$(id -u)" != 0 ]; then \
-	  echo "sshd: /usr/sbin/sshd missing and not root: hil_tests/test_deploy_ssh.py will skip"; \
-	  exit 0; fi; \
-	export DEBIAN_FRONTEND=noninteractive; \
-	if ! apt-cache policy openssh-server | grep -qF " $(SSHD_VERSION) "; then \
-	  apt-get update -q || true; fi; \
-	want="openssh-server=$(SSHD_VERSION)"; \
-	if ! apt-cache policy openssh-server | grep -qF " $(SSHD_VERSION) "; then \
-	  cand=$$(apt-cache policy openssh-server | sed -n 's/^ *Candidate: *//p'); \
-	  echo "##################################################################"; \
-	  echo "WARNING: openssh-server $(SSHD_VERSION) is no longer in the archive;"; \
-	  echo "WARNING: installing the candidate $$cand instead (update SSHD_VERSION)"; \
-	  echo "##################################################################"; \
-	  want="openssh-server=$$cand"; fi; \
-	made_policy=0; \
-	if [ ! -e /usr/sbin/policy-rc.d ]; then \
-	  printf '#!/bin/sh\nexit 101\n' > /usr/sbin/policy-rc.d; chmod 755 /usr/sbin/policy-rc.d; \
-	  made_policy=1; fi; \
-	apt-get install -y -q --no-install-recommends "$$want"; rc=$$?; \
-	if [ $$made_policy = 1 ]; then rm -f /usr/sbin/policy-rc.d; fi; \
-	exit $$rc
+	SERVICE_POLICY=1 $(APT_PINNED) sshd hil_tests/test_deploy_ssh.py \
+	  openssh-server=$(SSHD_VERSION)
 
 # install or update pi-thimble on a Pi over SSH (docs/deploy.md):
 #   make deploy TARGET=pi@thimble1 CONFIG=my-thimble.toml [DEPLOY_ARGS="--identity ~/.ssh/pi"]

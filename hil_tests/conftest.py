@@ -8,6 +8,7 @@ kill if it does not exit in time.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -709,6 +710,30 @@ def state_within_limits(st: State, tilt_max: float = 0.5235987755982988,
             and -1e-9 <= st.d <= d_max + 1e-9 and pulses_within(st.pulses_us))
 
 
+#: the scripted pick and place as docs/session.md states it: lift 8 cm, carry (+10, +5) cm
+PLANNED_LIFT_M = 0.08
+PLANNED_CARRY_M = (0.10, 0.05, 0.0)
+
+
+def object_outcome(rec: dict[str, list[tuple[float, Any]]]) -> dict[str, float]:
+    """The object's own track (MuJoCo's pose of the box, /sim/object) judged against the
+    documented plan, without the project's metrics: ``lift_m`` (highest above the start),
+    ``place_error_m`` (final displacement against the planned carry: an object dropped on
+    the way lands short of the place), and ``carry_sag_m`` (how far below the planned lift it
+    hung while carried, from the first to the last sample above 75 % of the lift).
+    AssertionError when the recording has no object track."""
+    track = rec.get("/sim/object", [])
+    assert len(track) > 100, f"the recording has {len(track)} object samples"
+    z0 = float(track[0][1]["position"][2])
+    zs = [float(m["position"][2]) - z0 for _, m in track]
+    up = [i for i, z in enumerate(zs) if z >= 0.75 * PLANNED_LIFT_M]
+    p0, p1 = track[0][1]["position"], track[-1][1]["position"]
+    return {"lift_m": max(zs),
+            "place_error_m": sum((float(b) - float(a) - c) ** 2 for a, b, c in
+                                 zip(p0, p1, PLANNED_CARRY_M, strict=True)) ** 0.5,
+            "carry_sag_m": (PLANNED_LIFT_M - min(zs[up[0]:up[-1] + 1])) if up else math.inf}
+
+
 @pytest.fixture
 def hil() -> Any:
     """The suite's helpers and settings (tests cannot import conftest under importlib mode)."""
@@ -717,4 +742,5 @@ def hil() -> Any:
     return types.SimpleNamespace(
         on_pi=ON_PI, prefix=TEAM_PREFIX, pi_skip=pi_skip, pulses_within=pulses_within,
         state_within_limits=state_within_limits, StatusWatch=StatusWatch,
-        watchdog_s=TEAM_WATCHDOG_S, safe_ramp_s=TEAM_SAFE_RAMP_S)
+        watchdog_s=TEAM_WATCHDOG_S, safe_ramp_s=TEAM_SAFE_RAMP_S, object_outcome=object_outcome,
+        planned_lift_m=PLANNED_LIFT_M)

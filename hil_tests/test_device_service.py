@@ -30,6 +30,7 @@ from pi_thimble.protocol import (
 pytestmark = pytest.mark.timeout(120)
 
 WATCHDOG_S = 0.05
+SAFE_RAMP_S = 0.03  # [safety] safe_ramp_s, the shipped default
 SAFE_PULSES = limits.limit_pulses(
     kinematics.rest_pulses(kinematics.PlatformGeometry()).tolist(), 1000.0, 2000.0).pulses_us
 PRESS = dict(alpha=0.0, beta=0.0, d=0.003)  # 2.5 mm beyond the 0.5 mm contact gap: ≈ 1.25 N
@@ -116,7 +117,10 @@ def test_force_mode_regulates_the_finger_force(service_factory, host_factory) ->
 
 def test_safe_within_100ms_after_commands_stop_and_active_again(service_factory,
                                                                  host_factory) -> None:
-    svc = service_factory(watchdog_s=WATCHDOG_S)
+    # the shipped defaults: watchdog 50 ms, safe ramp 30 ms: SAFE at 50 ms and the safe pose
+    # commanded at 80 ms after the last command's arrival, shown by the State of the next
+    # 10 ms period (docs/device.md): ≤ 90 ms, inside the 100 ms rule with 10 ms to spare
+    svc = service_factory(watchdog_s=WATCHDOG_S, safe_ramp_s=SAFE_RAMP_S)
     host = host_factory(svc)
     with host.hold(alpha=0.2, d=0.004) as cmdr:
         host.wait_for(lambda s: s.mode == Mode.ACTIVE and abs(s.d - 0.004) < 1e-6, timeout=5.0)
@@ -128,11 +132,15 @@ def test_safe_within_100ms_after_commands_stop_and_active_again(service_factory,
     at_rest = host.wait_for(_safe, timeout=2.0, since=t_stop - 1.0)
     assert first_safe.reason == ModeReason.WATCHDOG
     assert first_safe.watchdog_trips >= 1
-    # device timestamps, against the host's send time of the last command (same clock)
-    assert first_safe.t_device - last.t_host <= WATCHDOG_S + 0.100
-    assert at_rest.t_device - last.t_host <= WATCHDOG_S + 0.100
+    # device timestamps, against the host's send time of the last command (same clock; the
+    # send is before the arrival, so the intervals are, if anything, longer than the device's)
+    safe_ms = 1e3 * (first_safe.t_device - last.t_host)
+    at_rest_ms = 1e3 * (at_rest.t_device - last.t_host)
+    assert safe_ms <= 100.0, f"SAFE {safe_ms:.1f} ms after the last command (rule: 100 ms)"
+    assert at_rest_ms <= 100.0, \
+        f"at the safe pose {at_rest_ms:.1f} ms after the last command (rule: 100 ms)"
     # not before the watchdog time (minus one loop period of slack for the arrival)
-    assert first_safe.t_device - last.t_host >= WATCHDOG_S - 0.011
+    assert safe_ms >= 1e3 * WATCHDOG_S - 11.0, f"SAFE after {safe_ms:.1f} ms: before the watchdog"
     # and commands resume → ACTIVE again
     t_resume = time.monotonic()
     with host.hold(d=0.002):

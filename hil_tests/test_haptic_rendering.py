@@ -40,7 +40,7 @@ def test_an_operator_asking_more_than_can_be_rendered_is_saturated_not_run_away(
     reasons = {msg["reason"] for name in ("thumb", "index")
                for _, msg in rec[f"/thimble/{name}/state"]}
     assert not reasons & {"FORCE_CAP", 3}, reasons  # ModeReason.FORCE_CAP (recorded by name)
-    assert not m["object_dropped"]
+    assert m["object_dropped"] is False  # judged, and not dropped (None: not judged)
 
 
 @pytest.mark.timeout(180)

@@ -107,7 +107,7 @@ def test_router_killed_and_restarted_data_flows_again_within_5s(
     print("router restart:", figures, "object_dropped:", m["object_dropped"])
     record_property("router_restart", figures)
     assert summary["thimbles"]["thumb"]["lost_events"] >= 1
-    assert not m["object_dropped"]
+    assert m["object_dropped"] is False  # judged, and not dropped (None: not judged)
     assert router.stop() == 0, router.log()
 
 
@@ -137,7 +137,6 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
         summary = run.wait(timeout=150.0)
     finally:
         chip = watch.stop()
-    t_end = time.monotonic() - 1.0  # before the host's last command (its exit takes longer)
     assert link.stop() == 0, link.log()
     fl = json.loads(stats_path.read_text())
     m, rec = run.metrics()
@@ -154,14 +153,18 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
         at_rest = next(s for s in in_bo if s.mode == Mode.SAFE and s.d == 0.0 and all(
             abs(p - q) < 0.01 for p, q in zip(s.pulses_us, SAFE_PULSES, strict=True)))
         back = next(s for s in sts if s.t_device > bo1 and s.mode == Mode.ACTIVE)
+        active = [s.t_device for s in sts if s.mode == Mode.ACTIVE]
         last = sts[-1]
         rej = {r.name: last.rejected[r] - base[th.device_id].rejected[r] for r in Reject}
         f = {"safe_after_blackout_start_ms": 1e3 * (first_safe.t_device - bo0),
              "safe_pose_after_blackout_start_ms": 1e3 * (at_rest.t_device - bo0),
              "active_after_blackout_end_ms": 1e3 * (back.t_device - bo1),
+             # between the first and the last ACTIVE State (the host's first and last
+             # commands): SAFE anywhere but in the blackout (+ the way back)
              "safe_states_outside_blackout": sum(s.mode == Mode.SAFE and not
                                                  bo0 <= s.t_device <= bo1 + 0.2
-                                                 for s in sts if bo0 - 5.0 < s.t_device < t_end),
+                                                 for s in sts if active[0] < s.t_device
+                                                 < active[-1]),
              "rejected": {k: v for k, v in rej.items() if v},
              "states_lost_at_host": summary["thimbles"][th.name]["states_lost"]}
         figures[th.name] = f
@@ -171,7 +174,14 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
         assert f["safe_after_blackout_start_ms"] <= 50.0 + 25.0 + 25.0, f
         assert f["safe_pose_after_blackout_start_ms"] <= 100.0 + 25.0, f
         assert all(s.mode == Mode.SAFE for s in sts if at_rest.t_device <= s.t_device <= bo1)
-        assert f["active_after_blackout_end_ms"] <= 1000.0, f
+        # SAFE only in the blackout: the 20 ± 5 ms delay, the 5 % loss, the reordering and
+        # the duplicates alone never trip the 50 ms watchdog
+        assert f["safe_states_outside_blackout"] == 0, f
+        # the first command forwarded after the blackout (≤ 10 ms later, ≤ 25 ms on its way)
+        # makes it ACTIVE, shown by the next State (≤ 10 ms): ≈ 45 ms, ≤ 53 ms measured under
+        # load; 150 ms keeps 100 ms of margin for a loaded machine and stays far below the
+        # 1 s of a `resync_s` lock-out, which this guards against
+        assert f["active_after_blackout_end_ms"] <= 150.0, f
         # the duplicates and reordered commands were caught, nothing else rejected
         caught = rej["DUPLICATE"] + rej["STALE"]
         assert 0 < caught <= fl["cmd"]["duplicated"] + fl["cmd"]["reordered"], rej
@@ -188,7 +198,7 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
     assert fl["cmd"]["lost"] > 0 and fl["cmd"]["reordered"] > 0 and fl["cmd"]["duplicated"] > 0
     assert fl["state"]["lost"] > 0 and fl["cmd"]["blackout"] > 100  # 2 s of two thimbles
     assert 15.0 <= fl["cmd"]["delay_ms"]["min"] and fl["cmd"]["delay_ms"]["mean"] <= 30.0
-    assert not m["object_dropped"]
+    assert m["object_dropped"] is False  # judged, and not dropped (None: not judged)
     assert m["place_error"] <= 0.02, m["place_error"]
 
 

@@ -72,7 +72,7 @@ def test_session_end_to_end_with_faults(tmp_path) -> None:
     assert summary["thimbles"]["thumb"]["states_received"] > 200
 
     # the object was lifted and never dropped
-    assert not m["object_dropped"]
+    assert m["object_dropped"] is False  # judged, and not dropped (None: not judged)
     obj = rec["/sim/object"]
     z0 = obj[0][1]["position"][2]
     assert max(o["position"][2] for _, o in obj) - z0 > 0.03

@@ -1,16 +1,25 @@
-"""A short soak (about 2 minutes) of the whole system in real processes.
+"""A soak of the whole system in real processes.
 
 Two device services and `thimble-host run` (the scripted pick and place, then holding) for
-``SOAK_S`` of session time, nothing injected. Measured:
-- the resident memory (psutil RSS) of every process, sampled every 2 s: after a warm-up it
-  does not grow beyond ``MAX_GROWTH_MB`` (median of the last samples against the first ones);
+the warm-up and a steady window, nothing injected. Measured:
+- the resident memory (psutil RSS) of every process, sampled every ``SAMPLE_S``: over the
+  steady window after the warm-up, its growth rate (the Theil-Sen slope: the median of the
+  slopes between every two samples, so a single allocator step does not count as a trend)
+  stays below ``MAX_GROWTH_KB_S`` per process;
 - no message lost: no State sequence gap at the host (its clients' counters), and every
   command the host sent was applied or rejected on the device (the device's own counters:
   "commands applied" in its exit log, ``rejected`` in its last State).
+
+`make test` holds a 30 s steady window; `make soak` (and CI after `make test`) the same test
+with ``THIMBLE_SOAK_S=300``. What the short window still proves: a leak per control tick or
+per message (1000 ticks/s in the host; 100 States and 100 commands/s per thimble) of more
+than about 20 bytes in the host or 50 bytes per message in a device exceeds the 20 KB/s bound
+within it; slower leaks (a few bytes per second) need the long window.
 """
 
 from __future__ import annotations
 
+import os
 import statistics
 import time
 
@@ -18,13 +27,27 @@ import psutil
 import pytest
 from pi_thimble.protocol import Reject
 
-SOAK_S = 110.0  # session time [s]; + start-up and the warm-up ≈ 2 min
-WARMUP_S = 25.0  # [s] after the host started
-SAMPLE_S = 2.0
-MAX_GROWTH_MB = 5.0
+#: the steady window [s] (`make soak`: THIMBLE_SOAK_S=300)
+WINDOW_S = float(os.environ.get("THIMBLE_SOAK_S", "30"))
+#: [s] after the host started: its start-up (MuJoCo scene, Zenoh) and the 13.5 s scripted
+#: pick and place, after which the team holds (the steady state)
+WARMUP_S = 20.0
+SOAK_S = WARMUP_S + WINDOW_S + 2.0  # session time [s]
+SAMPLE_S = 0.5
+#: RSS growth rate bound over the steady window [KB/s] (measured: see hil_tests/README.md;
+#: the old bound, 5 MB over 80 s, let 60 KB/s through)
+MAX_GROWTH_KB_S = 20.0
 LOSS_STARVED = 0.002  # loss allowed only when the host could not keep up with real time
 
-pytestmark = pytest.mark.timeout(400)
+
+def theil_sen_slope(xs: list[tuple[float, float]]) -> float:
+    """Median of the pairwise slopes (y2 - y1) / (t2 - t1) of (t, y) samples."""
+    slopes = [(b[1] - a[1]) / (b[0] - a[0]) for i, a in enumerate(xs) for b in xs[i + 1:]
+              if b[0] > a[0]]
+    return statistics.median(slopes)
+
+
+pytestmark = pytest.mark.timeout(120 + 2 * SOAK_S)
 
 
 def test_soak_memory_flat_no_message_lost(team_factory, host_run_factory, observer_factory,
@@ -55,12 +78,14 @@ def test_soak_memory_flat_no_message_lost(team_factory, host_run_factory, observ
             applied[t.name] = t.service.applied_commands()
     growth = {}
     for k, xs in rss.items():
-        w = [m for ts, m in xs if ts >= WARMUP_S and ts <= xs[-1][0] - SAMPLE_S]
-        assert len(w) >= 10, (k, xs)
-        growth[k] = statistics.median(w[-5:]) - statistics.median(w[:5])
+        w = [(ts, m) for ts, m in xs if WARMUP_S <= ts <= xs[-1][0] - SAMPLE_S]
+        # the window is really there: samples over at least 80 % of it
+        assert len(w) >= 10 and w[-1][0] - w[0][0] >= 0.8 * WINDOW_S, (k, xs)
+        growth[k] = 1024.0 * theil_sen_slope(w)  # [KB/s]
     figures = {"rss_mb_after_warmup": {k: round(statistics.median(
                    [m for ts, m in xs if ts >= WARMUP_S][:5]), 1) for k, xs in rss.items()},
-               "rss_growth_mb": {k: round(v, 2) for k, v in growth.items()},
+               "rss_growth_kb_s": {k: round(v, 2) for k, v in growth.items()},
+               "window_s": WINDOW_S,
                "wall_s": summary["wall_s"], "realtime_factor": summary["realtime_factor"]}
     for t in team:
         th = summary["thimbles"][t.name]
@@ -73,7 +98,8 @@ def test_soak_memory_flat_no_message_lost(team_factory, host_run_factory, observ
     print("soak:", figures)
     record_property("soak", figures)
     for k, g in growth.items():
-        assert g <= MAX_GROWTH_MB, (k, figures)
+        assert g <= MAX_GROWTH_KB_S, (f"{k}: RSS grows {g:.1f} KB/s over the steady window "
+                                      f"(bound {MAX_GROWTH_KB_S} KB/s)", figures)
     # nothing is injected: no loss while the host kept up with real time. Streams use
     # congestion control DROP (docs/architecture.md): on a starved machine (the host's 1 kHz loop
     # lagging) a few samples may be dropped by design — then at most LOSS_STARVED of them.

@@ -49,15 +49,15 @@ def wait_grasp(obs, team, run, timeout: float = 60.0) -> float:
     return time.monotonic()
 
 
-def test_pick_and_place_end_to_end(team_factory, host_run_factory, record_property) -> None:
+def test_pick_and_place_end_to_end(team_factory, host_run_factory, hil,
+                                   record_property) -> None:
     team = team_factory()
     run = host_run_factory(team)  # the whole scripted pick and place (13.5 s + settle)
     summary = run.wait(timeout=150.0)
     m, rec = run.metrics()
-    lift = max(o["position"][2] for _, o in rec["/sim/object"]) - \
-        rec["/sim/object"][0][1]["position"][2]
+    obj = hil.object_outcome(rec)  # the box's own track against the documented plan
     figures = {"object_dropped": m["object_dropped"], "place_error_m": m["place_error"],
-               "lift_m": lift, "internal_force_mean_n": m.get("internal_force_mean"),
+               "object": obj, "internal_force_mean_n": m.get("internal_force_mean"),
                "realtime_factor": summary["realtime_factor"],
                "states_lost": {n: t.get("states_lost") for n, t in summary["thimbles"].items()},
                "feedback_lost": summary["feedback_lost"]}
@@ -66,8 +66,12 @@ def test_pick_and_place_end_to_end(team_factory, host_run_factory, record_proper
     assert summary["thimble_commands_sent"] > 2000
     for name, th in summary["thimbles"].items():
         assert th["ever_received"] and th["states_received"] > 1000, (name, th)
-    assert not m["object_dropped"]
-    assert lift > 0.03
+    assert m["object_dropped"] is False, figures  # judged (None: not judged) and not dropped
+    # independently of the metrics: lifted, carried without sagging, placed within the (iv)
+    # goal of 1 cm from where the plan puts it
+    assert obj["lift_m"] >= 0.75 * hil.planned_lift_m, obj
+    assert obj["carry_sag_m"] <= 0.03, obj
+    assert obj["place_error_m"] <= 0.01, obj
     assert m["place_error"] <= 0.01, m["place_error"]  # the (iv) goal [m]
 
 
@@ -81,7 +85,9 @@ def test_host_sigkill_every_device_safe_within_100ms(team_factory, host_run_fact
     time.sleep(1.0)  # into the lift: the team holds the object up
     before = {t.device_id: obs.of(t.device_id) for t in team}
     t_kill = run.kill()
-    time.sleep(0.6)
+    for th in team:  # synchronised on the event: each device's State at the safe pose
+        obs.wait_for(th.device_id, lambda s: s.mode == Mode.SAFE and at_safe_pose(s),
+                     timeout=5.0, since=t_kill)
     figures: dict[str, dict[str, float]] = {}
     for th in team:
         last_rx, last = before[th.device_id][-1]
@@ -100,6 +106,8 @@ def test_host_sigkill_every_device_safe_within_100ms(team_factory, host_run_fact
         figures[th.name] = f
         assert first_safe.reason == ModeReason.WATCHDOG, first_safe
         assert all(st.mode == Mode.SAFE for st in after if st.t_device >= at_rest.t_device)
+        # the rule's 100 ms; expected ≈ 80 ms (watchdog 50 + ramp 20 + one 10 ms period), so
+        # ~20 ms of margin: this test runs in `make test`'s real-time phase, alone
         assert f["safe_ms"] <= 100.0, (th.name, f)
         assert f["safe_pose_ms"] <= 100.0, (th.name, f)
         if th.emulated:  # and the emulated platform physically back at rest soon after
@@ -176,7 +184,7 @@ def test_device_killed_host_keeps_grasp_and_feedback_back_within_2s(
                "min_squeeze_after_kill_n": min(x["squeeze_mean"] for x in after)}
     print("device kill/restart:", figures)
     record_property("device_restart", figures)
-    assert not m["object_dropped"]
+    assert m["object_dropped"] is False  # judged, and not dropped (None: not judged)
     assert figures["min_squeeze_after_kill_n"] > 5.0  # the grasp held
     assert lost_between and all(lost_between)  # feedback marked lost while it was down
     assert summary["thimbles"]["index"]["lost_events"] >= 1

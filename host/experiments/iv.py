@@ -244,6 +244,8 @@ def failures(m: dict[str, Any]) -> list[str]:
     out = []
     if m.get("object_dropped"):
         out.append("the object was dropped")
+    elif m.get("object_dropped") is not False:  # fails closed: not judged is not a pass
+        out.append("whether the object was dropped was not judged (no object pose recorded)")
     share = m.get("pad_force_min_share")
     if share is None:
         out.append("no manipulation off the table was recorded (no pad forces to judge)")

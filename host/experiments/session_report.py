@@ -51,6 +51,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from host.controller.mappings import internal_force  # noqa: E402
+from host.errors import ControllerError  # noqa: E402
 
 MANIPULATION = ("lift", "carry", "place")
 GRASP = ("close", "lift", "carry", "place", "open")
@@ -168,24 +169,47 @@ def pearson(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(a[ok], b[ok])[0, 1])
 
 
+class MetricsError(ControllerError):
+    """A metric that the recording cannot decide (missing or misaligned data): the run is
+    not judged as passed."""
+
+
 def dropped(s: dict[str, Any], *, max_offset: float = 0.03, min_force: float = 0.5,
             max_loss_time: float = 0.05) -> bool:
     """Whether the team lost the object while holding it (host.experiments.metrics rules):
     it fell below the table, slipped > max_offset from the grasp, or a pad lost contact
-    while it was off its support."""
+    while it was off its support.
+
+    Fails closed: raises :class:`MetricsError` when the recording has no object pose, or
+    when a control tick of the held window has no object sample at the same session time
+    (both are written on every recorded tick; ``/sim/object`` carries the tick's ``t``)."""
     from host.experiments.metrics import object_dropped
 
-    if "obj_p" not in s or s["obj_p"].shape[0] != s["t"].shape[0]:
-        return False
+    if "obj_p" not in s:
+        raise MetricsError("the recording has no /sim/object: whether the object was dropped "
+                           "cannot be judged (allowed: a recording of the simulated team)")
+    t, obj_t = s["t"], s["obj_t"]
+    k = np.searchsorted(obj_t, t)
+    kc = np.clip(k, 0, max(obj_t.size - 1, 0))
+    has = (k < obj_t.size) & (np.abs(obj_t[kc] - t) <= 1e-9) if obj_t.size else \
+        np.zeros(t.shape, bool)
     held = _window(s, MANIPULATION) & s["engaged"]
+    if np.any(held & ~has):
+        raise MetricsError(f"/sim/object has no sample at {int(np.sum(held & ~has))} of the "
+                           f"{int(held.sum())} held control ticks (/subtask/state: {t.size} "
+                           f"ticks, /sim/object: {obj_t.size} samples): whether the object "
+                           "was dropped cannot be judged")
+    # the control ticks that have their object sample (the held window has every one)
+    obj_k = kc[has]
+    obj_p, p_c, held, t = s["obj_p"][obj_k], s["p_c"][has], held[has], t[has]
     if not held.any():
-        return bool(np.any(s["obj_p"][:, 2] < 0.2))
+        return bool(np.any(obj_p[:, 2] < 0.2))
     k0 = int(np.argmax(held))
-    off = np.linalg.norm((s["obj_p"] - s["obj_p"][k0]) - (s["p_c"] - s["p_c"][k0]), axis=1)
-    dt = float(np.median(np.diff(s["t"]))) if s["t"].size > 1 else 1e-3
-    return bool(object_dropped(held, s["obj_p"][:, 2], off, s["pad_forces"], s["on_support"],
-                               dt, max_offset=max_offset, min_force=min_force,
-                               max_loss_time=max_loss_time))
+    off = np.linalg.norm((obj_p - obj_p[k0]) - (p_c - p_c[k0]), axis=1)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1e-3
+    return bool(object_dropped(held, obj_p[:, 2], off, s["pad_forces"][obj_k],
+                               s["on_support"][obj_k], dt, max_offset=max_offset,
+                               min_force=min_force, max_loss_time=max_loss_time))
 
 
 def _hold(t_src: np.ndarray, x: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -317,7 +341,9 @@ def metrics(s: dict[str, Any]) -> dict[str, Any]:
     out.update(haptic_metrics(s, man, grasp))
     s_h = float(s["info"].get("config", {}).get("s_h", 4.7 / 30.0))
     out["felt_and_real_part"], out["haptic"] = haptic_verdict(out, s_h)
-    out["object_dropped"] = dropped(s)
+    # None (not judged: no object recorded, e.g. a real team) is never a pass: goal_check's
+    # no_drop is True only for False
+    out["object_dropped"] = dropped(s) if "obj_p" in s else None
     disp = s["info"].get("planned_displacement")
     if "obj_p" in s and disp is not None and s["obj_p"].shape[0]:
         actual = s["obj_p"][-1] - s["obj_p"][0]
@@ -343,7 +369,7 @@ def goal_check(m: dict[str, Any]) -> dict[str, bool]:
         "internal_force_mean_12N_10pct": bool(abs(m["internal_force_mean"] - 12.0) <= 1.2),
         "internal_force_std_le_1.5N": bool(m["internal_force_std"] <= 1.5),
         "feedback_correlation_ge_0.9": bool(m["feedback_correlation"] >= 0.9),
-        "no_drop": not m["object_dropped"],
+        "no_drop": m["object_dropped"] is False,
         "place_error_le_1cm": bool(m["place_error"] <= 0.01),
         "felt_force_error_rms_le_10pct": bool(m.get("felt_force_error_rms_pct", math.nan)
                                               <= 10.0),

@@ -248,7 +248,7 @@ def test_short_session_without_thimbles_records_and_freezes(tmp_path) -> None:
     assert all(m["squeeze_mean"] > 5.0 for m in frozen)
     s = series(rec)
     m = metrics(s)
-    assert not m["object_dropped"]
+    assert m["object_dropped"] is False  # judged, and not dropped (None: not judged)
     assert set(goal_check({**m, "velocity_error_min": [0] * 3, "velocity_error_max": [0] * 3,
                            "internal_force_mean": 12.0, "internal_force_std": 0.0,
                            "feedback_correlation": 1.0, "place_error": 0.0})) >= {"no_drop"}

@@ -24,8 +24,16 @@ _spec.loader.exec_module(_rig)
 rig_config, run_force, settling_time, smoothed = (_rig.rig_config, _rig.run_force,
                                                   _rig.settling_time, _rig.smoothed)
 
-#: documented in docs/device.md: a 0 → 2 N step settles (±5 %, 0.1 s mean) within this [s]
+#: documented in docs/device.md: a 0 → 2 N step settles (±5 %, 0.1 s mean) within this [s];
+#: the clock is simulated (the run is deterministic), so no margin for a busy machine
 SETTLE_S = 0.6
+#: "without overshoot": the 0.1 s mean never leaves the ±5 % band above the set point
+#: (measured ≤ 2.04 N), and no single reading or true pad force exceeds it by 10 % (the FSR's
+#: read noise and the servos' 3 µs steps; measured ≤ 2.13 / 2.14 N at 2000 N/m)
+OVERSHOOT_MEAN, OVERSHOOT_PEAK = 0.05, 0.10
+#: the finger's stiffness as the regulator learns it: within 15 % (measured −12 % at worst,
+#: 877 for 1000 N/m)
+K_HAT_REL = 0.15
 
 
 def _step(t: float) -> float:
@@ -38,14 +46,17 @@ def test_step_0_to_2n_settles_without_overshoot_or_oscillation(stiffness, gap) -
     cfg = rig_config(finger_stiffness_n_m=stiffness, contact_gap_m=gap, finger_motion_m=0.0)
     tr, dev = run_force(cfg, _step, 3.0)
     assert set(tr.mode) == {Mode.ACTIVE}  # never SAFE, never FAULT
-    assert settling_time(smoothed(tr), 2.0, 0.5, 0.1) <= SETTLE_S * 1.5  # margin: busy CI
-    assert max(tr.force) <= 2.3 and max(tr.true_force) <= 2.4  # far below the 4 N cap
+    settle = settling_time(smoothed(tr), 2.0, 0.5, 0.1)
+    assert settle <= SETTLE_S, f"settled after {settle:.3f} s (documented {SETTLE_S} s)"
+    peaks = (max(smoothed(tr).force), max(tr.force), max(tr.true_force))
+    assert peaks[0] <= 2.0 * (1 + OVERSHOOT_MEAN), f"overshoot: 0.1 s mean up to {peaks[0]:.3f} N"
+    assert max(peaks[1:]) <= 2.0 * (1 + OVERSHOOT_PEAK), f"peaks (measured, true) {peaks[1:]} N"
     tail = [f for t, f in zip(tr.t, tr.force, strict=True) if t >= 2.0]
     assert statistics.mean(tail) == pytest.approx(2.0, abs=0.03)
     assert statistics.pstdev(tail) <= 0.08  # no oscillation: servo deadband steps only
     assert tr.force_target[-1] == pytest.approx(2.0)
     # the finger is learnt, not assumed
-    assert dev.force_loop.k_hat == pytest.approx(stiffness, rel=0.3)
+    assert dev.force_loop.k_hat == pytest.approx(stiffness, rel=K_HAT_REL), dev.force_loop.k_hat
     assert tr.force_max[-1] >= 2.0
 
 
@@ -69,7 +80,8 @@ def test_travel_limit_saturates_without_windup() -> None:
     assert tr.force_max[at3] < 2.0 and tr.force_max[at3] == pytest.approx(
         250.0 * 0.0045 * 0.95, rel=0.25)
     # no wind-up: the lower set point is reached as fast as a fresh step would be
-    assert settling_time(smoothed(tr), 0.6, 3.0, 0.06) <= SETTLE_S * 1.5
+    settle = settling_time(smoothed(tr), 0.6, 3.0, 0.06)
+    assert settle <= SETTLE_S, f"settled after {settle:.3f} s (documented {SETTLE_S} s)"
     assert set(tr.mode) == {Mode.ACTIVE}
 
 

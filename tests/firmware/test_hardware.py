@@ -53,7 +53,9 @@ def test_emulated_backend_runs_the_real_drivers(chip: str, driver: str) -> None:
 def test_pressing_gives_force_voltage_and_bus_error_raises(tmp_path) -> None:
     from pi_thimble import kinematics
 
-    cfg = _cfg()
+    # the finger this test sets: 800 N/m beyond 1 mm, still, undamped
+    cfg = _cfg(finger_stiffness_n_m=800.0, contact_gap_m=0.001, finger_motion_m=0.0,
+               finger_damping_n_s_m=0.0)
     with open_hardware(cfg) as hw:
         emu = hw.emulator
         p = kinematics.inverse_kinematics(cfg.geometry, 0.0, 0.0, 0.004).pulses_us.tolist()
@@ -61,8 +63,7 @@ def test_pressing_gives_force_voltage_and_bus_error_raises(tmp_path) -> None:
         t = emu._t
         for k in range(1, 60):  # advance the emulator's clock by hand: 0.6 s
             emu.advance(t + 0.01 * k)
-        fg = emu.physics.finger  # drawn from the seed, not the host's 500 N/m
-        want = fg.stiffness_n_m * (0.004 + emu.physics.finger_offset_m() - fg.contact_gap_m)
+        want = 800.0 * (0.004 - 0.001)  # Hooke's law: 2.4 N at 4 mm
         assert emu.physics.force_n == pytest.approx(want, rel=0.05, abs=0.05)
         volts: list[float] = []
         hw.read_volts(volts)

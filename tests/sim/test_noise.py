@@ -20,7 +20,7 @@ def test_grasp_survives_1N_noise_and_2N_bias_and_the_seed_matters() -> None:
     a, b = _run(0), _run(1)
     for r in (a, b):
         assert r["contact_detected_on_touch"] is True  # not fired in free air
-        assert not r["object_dropped"] and r["pad_contact_lost_s"] == 0.0
+        assert r["object_dropped"] is False and r["pad_contact_lost_s"] == 0.0
         # the true (MuJoCo) normal forces, not the sensor, are 15 N ± 25 %
         assert all(11.25 < f < 18.75 for f in r["pad_force_mean_per_pad"])
         assert max(r["ft_tare_force_n"]) > 0.5  # a bias of the order of 2 N was tared away

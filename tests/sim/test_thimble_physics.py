@@ -198,13 +198,14 @@ def test_calibration_recovers_emulated_constants(seed, adc):
     ("ads1115", 15, 4.096, quantize_ads1115),
 ])
 def test_commanded_press_reads_back_expected_force(adc, bits, vref, quant):
-    ph = ThimblePhysics(seed=11)
+    # the finger this test sets (not the emulator's default): 700 N/m beyond 0.8 mm, still
+    k, gap = 700.0, 0.0008
+    ph = ThimblePhysics(seed=11, finger=FingerParams(stiffness_n_m=k, contact_gap_m=gap))
     cal = calibrate(ph, weights_kg=(0.05, 0.1, 0.2, 0.3), adc=adc)
-    k, gap = FingerParams().stiffness_n_m, FingerParams().contact_gap_m
     settle(ph, (0.0, 0.0, 0.0))
     for d in (0.0015, 0.0025, 0.0035, 0.0045):
         settle(ph, (0.1, -0.1, d))
-        expected = k * (d - gap)  # the pad spring, 0.5 N/mm beyond the gap
+        expected = k * (d - gap)  # Hooke's law for the pad the test set
         counts = [quant(ph.adc_voltage(), vref) for _ in range(8)]
         reading = force_from_counts(oversample(counts), cal, vref, bits)
         assert reading.status == FsrStatus.OK
