@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 from pi_thimble.fsr import load_calibration, volts_from_force
@@ -18,20 +20,52 @@ def cli(*args: str, timeout: float = 60.0, stdin: str | None = None) -> subproce
                           text=True, timeout=timeout, input=stdin)
 
 
-@pytest.mark.parametrize(
-    ("sub", "words"),
-    [("run", ["SIGTERM", "--hardware", "--connect", "--listen", "--mode"]),
-     ("check", ["report", "--json"]),
-     ("calibrate", ["--weights", "--non-interactive", "atomically"]),
-     ("info", ["--remote", "geometry hash"]),
-     ("bench", ["--seconds", "--rate", "jitter", "CPU"])],
-)
-def test_every_subcommand_explains_itself(sub: str, words: list[str]) -> None:
-    r = cli(sub, "--help")
-    assert r.returncode == 0, r.stderr
-    text = " ".join(r.stdout.split())
-    for w in words:
-        assert w in text, (sub, w)
+#: the flags docs/cli.md's table gives each pi-thimble subcommand
+DOCUMENTED_FLAGS = {
+    "run": ["--hardware", "--connect", "--listen", "--mode", "--zenoh-config",
+            "--multicast-scouting", "--tls-dir", "--insecure"],
+    "check": ["--json"],
+    "info": ["--json", "--remote", "--connect", "--tls-dir"],
+    "bench": ["--json", "--no-progress", "--check", "--realtime-priority", "--seconds"],
+    "calibrate": ["--weights", "--non-interactive", "--output", "--force"],
+}
+
+
+def _subparsers(parser: Any) -> dict[str, Any]:
+    import argparse
+
+    return next(a.choices for a in parser._actions
+                if isinstance(a, argparse._SubParsersAction))
+
+
+def test_every_subcommand_explains_itself(capsys: Any) -> None:
+    """Each subcommand's --help (the tool's own parser, in this process) names every option
+    its parser accepts, each with a help text, and every flag docs/cli.md gives it; the
+    top-level help lists every subcommand with a description."""
+    import argparse
+
+    from pi_thimble.cli import build_parser, main
+
+    subs = _subparsers(build_parser())
+    assert set(DOCUMENTED_FLAGS) <= set(subs), sorted(subs)
+    with pytest.raises(SystemExit) as done:
+        main(["--help"])
+    top = capsys.readouterr().out
+    assert done.value.code == 0
+    for name in subs:
+        assert re.search(rf"^ +{name} +\S", top, re.M), (name, top)
+    for name, sp in subs.items():
+        with pytest.raises(SystemExit) as done:
+            main([name, "--help"])
+        text = " ".join(capsys.readouterr().out.split())
+        assert done.value.code == 0 and f"usage: pi-thimble {name}" in text, name
+        for action in sp._actions:
+            if not action.option_strings or "-h" in action.option_strings:
+                continue
+            assert action.help and action.help != argparse.SUPPRESS, (name, action.dest)
+            assert any(o in text for o in action.option_strings), (name, action.option_strings)
+        for flag in DOCUMENTED_FLAGS.get(name, []):
+            assert flag in text, (name, flag)
 
 
 def test_check_emulated_passes_and_reports(tmp_path: Path) -> None:

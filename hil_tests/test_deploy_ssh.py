@@ -28,6 +28,8 @@ from pi_thimble.net import free_port as _free_port
 pytestmark = pytest.mark.timeout(400)
 
 SSHD = Path("/usr/sbin/sshd")
+#: systemd runs on this machine (the deploy's probe looks for this directory)
+HIDE_SYSTEMD = Path("/run/systemd/system").is_dir()
 PREFIX = "deploy"
 DEVICE_ID = 5
 
@@ -91,9 +93,17 @@ LogLevel VERBOSE
     if root:
         os.makedirs("/run/sshd", mode=0o755, exist_ok=True)  # sshd's privilege separation dir
     log = tmp / "sshd.log"
+    cmd = [str(SSHD), "-D", "-e", "-f", str(cfg)]
+    if root and HIDE_SYSTEMD:
+        # systemd runs here, but the target must look like a machine without it for
+        # test_init_systemd_refused_where_systemd_does_not_run: sshd (and so every deploy
+        # session) runs in a mount namespace of its own with an empty /run/systemd. No test
+        # here deploys with --init systemd for real (it would install a unit on this machine).
+        cmd = ["unshare", "--mount", "--propagation", "private", "--", "sh", "-c",
+               'mount -t tmpfs tmpfs /run/systemd && exec "$@"', "sshd", *cmd]
     with open(log, "wb") as logf:
-        proc = subprocess.Popen([str(SSHD), "-D", "-e", "-f", str(cfg)], stdout=logf,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 20.0
         while True:
@@ -348,10 +358,11 @@ def test_deploy_dry_run_touches_nothing(sshd: Sshd, tmp_path: Path) -> None:
 
 
 def test_init_systemd_refused_where_systemd_does_not_run(sshd: Sshd, tmp_path: Path) -> None:
-    """This machine has no running systemd: --init systemd stops after the probe, before any
+    """The target has no running systemd (this machine, or as root where systemd runs the
+    test's sshd with /run/systemd hidden): --init systemd stops after the probe, before any
     file is copied, and says what to use instead."""
-    if Path("/run/systemd/system").is_dir():
-        pytest.skip("systemd runs here: the refusal cannot be shown")
+    if HIDE_SYSTEMD and os.geteuid() != 0:
+        pytest.skip("systemd runs here and hiding it from the test's sshd needs root")
     target = tmp_path / "target"
     cfg = tmp_path / "device.toml"
     cfg.write_text(_device_toml(target, _free_port()))

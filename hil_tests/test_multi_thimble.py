@@ -104,6 +104,21 @@ def wait_states(hosts: list[Host], svc: Service, timeout: float = 30.0) -> None:
         time.sleep(0.02)
 
 
+def _status_when(tmp: Path, ok: Any, timeout: float = 5.0) -> tuple[dict, dict]:
+    """The two emulated thimbles' status files (11, 12) once ``ok(s11, s12)``, or as they are
+    at the deadline."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            got = tuple(json.loads((tmp / f"status-{i}.json").read_text()) for i in (11, 12))
+        except (FileNotFoundError, ValueError):  # not written yet, or mid-write
+            got = None
+        if got is not None and (ok(*got) or time.monotonic() > deadline):
+            return got  # type: ignore[return-value]
+        assert time.monotonic() < deadline + 1.0, "no status files"
+        time.sleep(0.05)
+
+
 def test_one_process_serves_two_thimbles_each_isolated(tmp_path: Path) -> None:
     from pi_thimble.emulator.device import write_faults
 
@@ -143,7 +158,8 @@ def test_one_process_serves_two_thimbles_each_isolated(tmp_path: Path) -> None:
             assert st2.reason == ModeReason.ADC_OPEN_CIRCUIT
             assert st2.rejected[int(Reject.BAD_MAGIC)] + st2.rejected[int(Reject.BAD_LENGTH)] \
                 >= 1
-            time.sleep(0.5)
+            # half a second of thimble 11's periods after 12's FAULT (its own clock)
+            h1.wait_for(lambda s: s.t_device >= st2.t_device + 0.5, timeout=5.0)
             # thimble 11 never moved: ACTIVE all along, same pulses, nothing rejected
             after = [st for t, st in h1.snapshot() if t >= t_f]
             assert after and all(st.mode == Mode.ACTIVE for st in after), \
@@ -154,13 +170,18 @@ def test_one_process_serves_two_thimbles_each_isolated(tmp_path: Path) -> None:
             write_faults(tmp_path / "faults-12.json")
             c2.stop()
             t_w = time.monotonic()
-            h2.wait_for(lambda s: s.mode in (Mode.SAFE, Mode.FAULT), timeout=5.0, since=t_w)
-            time.sleep(0.3)
+            st_w = h2.wait_for(lambda s: s.mode in (Mode.SAFE, Mode.FAULT), timeout=5.0,
+                               since=t_w)
+            # 0.3 s of thimble 11's periods after that
+            h1.wait_for(lambda s: s.t_device >= st_w.t_device + 0.3, timeout=5.0)
             assert all(st.mode == Mode.ACTIVE for t, st in h1.snapshot() if t >= t_w)
-        # the emulated physics of each thimble behind the one shared PCA9685
-        s1 = json.loads((tmp_path / "status-11.json").read_text())
-        s2 = json.loads((tmp_path / "status-12.json").read_text())
-        assert s1["pulses_us"] != s2["pulses_us"] or s1["d"] != s2["d"]
+            # the emulated physics of each thimble behind the one shared PCA9685: 12's
+            # platform back at rest while 11's still presses 3 mm with the pulses its States
+            # report (the chip's 4.9 µs steps)
+            s1, s2 = _status_when(tmp_path, lambda s1, s2: s2["d"] <= 1e-4)
+            assert s2["d"] <= 1e-4, s2
+            assert s1["d"] == pytest.approx(0.003, abs=1e-4), s1
+            assert s1["pulses_us"] == pytest.approx(list(p1), abs=5.0), (s1, p1)
     finally:
         for h in hosts[:1]:
             h.link.close()
@@ -278,18 +299,29 @@ def test_duplicate_id_refused(tmp_path: Path) -> None:
 
 def test_bench_two_thimbles_prints_the_figures() -> None:
     """`pi-thimble bench --thimbles 2 --json` runs its three phases (floor, one, two) and prints
-    the ratios with the absolute figures (figures only: no bound on them here)."""
+    the ratios with the absolute figures they are made of (no bound on the figures: a
+    benchmark measures, tests check that what it prints is what it measured)."""
     r = subprocess.run([sys.executable, "-m", "pi_thimble.cli", "bench", "--hardware",
                         "emulated", "--thimbles", "2", "--seconds", "1", "--json"],
                        capture_output=True, text=True, timeout=150)
     assert r.returncode == 0, r.stdout + r.stderr
     d = json.loads(r.stdout.strip().splitlines()[-1])
-    for k in ("cpu_ratio_two_to_one", "cpu_ratio_to_zenoh_floor", "overruns",
-              "period_jitter_ms_p99", "cpu_percent_service_one", "cpu_percent_service_two",
-              "cpu_percent_zenoh_floor"):
-        assert k in d, d
-    assert len(d["period_jitter_ms_p99"]) == 2
-    two = d["two"]
-    assert two["periods"][0] == two["periods"][1] > 50  # one loop serves both
+    one, two, floor = d["one"], d["two"], d["zenoh_floor"]
+    # the ratios are those of the absolute figures printed beside them, and those are the
+    # phases' own
+    assert d["cpu_percent_service_one"] == one["cpu_percent_service"] > 0, d
+    assert d["cpu_percent_service_two"] == two["cpu_percent_service"] > 0, d
+    assert d["cpu_percent_zenoh_floor"] == floor["cpu_percent"] > 0, d
+    assert d["cpu_ratio_two_to_one"] == pytest.approx(
+        two["cpu_percent_service"] / one["cpu_percent_service"], abs=1e-3), d
+    assert d["cpu_ratio_to_zenoh_floor"] == pytest.approx(
+        two["cpu_percent_service"] / floor["cpu_percent"], abs=1e-3), d
+    assert d["overruns"] == two["overruns"] >= 0
+    assert d["period_jitter_ms_p99"] == two["period_jitter_ms_p99"]
+    assert len(d["period_jitter_ms_p99"]) == 2 and all(j >= 0 for j in d["period_jitter_ms_p99"])
+    # each phase ran its second at 100 Hz: one loop serves both thimbles (same periods)
+    for ph in (one, two):
+        assert ph["seconds"] >= 0.9 and all(p >= 0.5 * 100 * ph["seconds"] for p in ph["periods"])
+    assert two["periods"][0] == two["periods"][1]
     assert all(n > 10 for n in two["commands_applied"])
-    assert d["zenoh_floor"]["links"] == 2 and d["zenoh_floor"]["commands_received"] > 10
+    assert floor["links"] == 2 and floor["commands_received"] > 10

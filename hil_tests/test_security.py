@@ -21,6 +21,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -147,19 +148,42 @@ def command_bytes(seq: int, alpha: float, d: float) -> bytes:
                           beta=0.0, d=d, ttl=1.0, mode=CommandMode.POSE))
 
 
-def attack(conf: Any, seconds: float = 1.0, seq0: int = 1) -> int:
-    """A peer that puts well-formed commands (a hard press) at 100 Hz; returns how many."""
+#: [s] for an admitted peer's first State (TLS handshake, declarations, the next period)
+CONNECT_S = 15.0
+
+
+def _state_seen(s: Any) -> tuple[Any, threading.Event]:
+    """A subscriber on the thimble's States in session ``s`` and the event it sets."""
+    seen = threading.Event()
+    sub = s.declare_subscriber(f"{PREFIX}/thimble/{DEVICE_ID}/state", lambda _smp: seen.set())
+    return sub, seen
+
+
+def attack(conf: Any, seconds: float = 1.0, seq0: int = 1, *, admitted: bool) -> int:
+    """A peer that puts well-formed commands (a hard press) at 100 Hz; returns how many.
+
+    ``admitted``: the peer's certificate passes mutual TLS, so only the access-control list
+    can refuse its commands; it is first shown to be connected (it receives the thimble's
+    States; the device's States go out to every authenticated peer) before it puts. Not
+    admitted: TLS refuses it, shown by no State arriving while it puts (so its refusal is
+    the handshake's, not a dead path)."""
     import zenoh
 
     s = zenoh.open(conf)
     n = 0
     try:
+        sub, seen = _state_seen(s)
+        if admitted:
+            assert seen.wait(CONNECT_S), "an admitted peer never received a State"
         key = f"{PREFIX}/thimble/{DEVICE_ID}/cmd"
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             s.put(key, command_bytes(seq0 + n, 0.3, 0.005))
             n += 1
             time.sleep(0.01)
+        if not admitted:
+            assert not seen.is_set(), "a peer TLS should refuse received a State"
+        sub.undeclare()
         return n
     finally:
         s.close()
@@ -167,7 +191,8 @@ def attack(conf: Any, seconds: float = 1.0, seq0: int = 1) -> int:
 
 def query_attack(conf: Any, n: int = 30, payload: str = "command") -> dict[str, int]:
     """A peer that sends ``n`` info queries carrying a pressing Command (or, with ``payload =
-    "info_request"``, a proper InfoRequest); counts the replies it gets back."""
+    "info_request"``, a proper InfoRequest); counts the replies it gets back. The peer is
+    first shown to be connected: it receives the thimble's States."""
     import struct
 
     import zenoh
@@ -176,7 +201,9 @@ def query_attack(conf: Any, n: int = 30, payload: str = "command") -> dict[str, 
     got = {"info": 0, "error": 0}
     try:
         key = f"{PREFIX}/thimble/{DEVICE_ID}/info"
-        time.sleep(0.5)  # let the declarations arrive
+        sub, seen = _state_seen(s)
+        assert seen.wait(CONNECT_S), "the querying peer never received a State"
+        sub.undeclare()
         for k in range(n):
             if payload == "command":
                 body = command_bytes(5000 + k, 0.3, 0.005)
@@ -231,23 +258,25 @@ def test_only_the_authorised_host_gets_commands_to_the_servos(device: Device, pk
         t_attacks = len(states)
 
         # ---- every unauthorised peer presses for a second; nothing reaches the chip
+        # (name: config, admitted by TLS: then only the ACL refuses its commands)
         attackers = {
-            "no certificate": H.zenoh_peer_config([device.endpoint],
-                                                  ca_only=str(pki.host / "ca.pem")),
-            "another CA": H.zenoh_peer_config([device.endpoint], pki.files("foreign_host")),
-            "another CA, trusting ours": H.zenoh_peer_config([device.endpoint], TlsFiles(
+            "no certificate": (H.zenoh_peer_config([device.endpoint],
+                                                   ca_only=str(pki.host / "ca.pem")), False),
+            "another CA": (H.zenoh_peer_config([device.endpoint], pki.files("foreign_host")),
+                           False),
+            "another CA, trusting ours": (H.zenoh_peer_config([device.endpoint], TlsFiles(
                 str(pki.host / "ca.pem"), str(pki.foreign_host / "cert.pem"),
-                str(pki.foreign_host / "key.pem"))),
-            "expired host certificate": H.zenoh_peer_config([device.endpoint],
-                                                            pki.files("expired_host")),
-            "the thimble's own certificate": H.zenoh_peer_config([device.endpoint],
-                                                                 pki.files("device")),
-            "another thimble's certificate": H.zenoh_peer_config([device.endpoint],
-                                                                 pki.files("other_device")),
+                str(pki.foreign_host / "key.pem"))), False),
+            "expired host certificate": (H.zenoh_peer_config([device.endpoint],
+                                                             pki.files("expired_host")), False),
+            "the thimble's own certificate": (H.zenoh_peer_config([device.endpoint],
+                                                                  pki.files("device")), True),
+            "another thimble's certificate": (H.zenoh_peer_config(
+                [device.endpoint], pki.files("other_device")), True),
         }
         sent = {}
-        for i, (what, conf) in enumerate(attackers.items()):
-            sent[what] = attack(conf, 1.0, seq0=1000 * (i + 1))
+        for i, (what, (conf, admitted)) in enumerate(attackers.items()):
+            sent[what] = attack(conf, 1.0, seq0=1000 * (i + 1), admitted=admitted)
             assert sent[what] > 20
             assert device.pulses() == rest, f"{what}: the servos moved"
         time.sleep(0.3)
@@ -255,6 +284,15 @@ def test_only_the_authorised_host_gets_commands_to_the_servos(device: Device, pk
         assert not any(s.mode == Mode.ACTIVE or s.d > 0 for s in states[t_attacks:]), \
             "a State showed an applied attacker command"
         assert device.proc.poll() is None
+
+        # ---- the positive control on the attackers' own path: attack() with the host's
+        # certificate is applied (so the refusals above were not a dead path)
+        n_ctl = len(states)
+        n_control = attack(H.zenoh_peer_config([device.endpoint], pki.files("host")), 1.0,
+                           seq0=900_000, admitted=True)
+        assert any(s.mode == Mode.ACTIVE and s.d > 0 for s in states[n_ctl:]), \
+            "attack() with the host's certificate moved nothing"
+        _wait_at_rest(device, rest)  # its watchdog took it back: the host's turn from rest
 
         # ---- the authorised host presses: pulses change at the chip, State ACTIVE
         n_host = 0
@@ -272,7 +310,7 @@ def test_only_the_authorised_host_gets_commands_to_the_servos(device: Device, pk
         host.close()
     assert device.stop() == 0
     applied = device.commands_applied()
-    assert 0 < applied <= n_host, (applied, n_host, sent)
+    assert n_control < applied <= n_host + n_control, (applied, n_host, n_control, sent)
     # credentials never appear in the service's log
     text = device.log()
     for marker in H.PEM_MARKERS:
@@ -309,6 +347,11 @@ def test_another_thimbles_certificate_gets_nothing_from_the_info_queryable(
                 H.zenoh_peer_config([device.endpoint], pki.files(who)), 10, "info_request")
             assert device.pulses() == rest, f"{who}: the servos moved"
         assert host_info(host_config(pki, device.endpoint)), device.log()
+        # the positive control on the attackers' own path: query_attack() with the host's
+        # certificate gets every Info
+        control = query_attack(H.zenoh_peer_config([device.endpoint], pki.files("host")), 5,
+                               "info_request")
+        assert control == {"info": 5, "error": 0}, control
         time.sleep(0.3)
         later = states[n0:]
         print("info queries with thimble certificates:", figures)
@@ -339,6 +382,14 @@ def test_check_warns_loudly_without_authentication_off_loopback(tmp_path: Path) 
     r = subprocess.run([sys.executable, "-m", "pi_thimble.cli", "check", "--config", str(cfg)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "links[0].security" in r.stderr, r.stderr
+
+
+def _wait_at_rest(device: Device, rest: list[float], timeout: float = 10.0) -> None:
+    """Until the chip's pulses are the rest pulses again (AssertionError on timeout)."""
+    deadline = time.monotonic() + timeout
+    while device.pulses() != rest:
+        assert time.monotonic() < deadline, f"not back at rest: {device.pulses()} != {rest}"
+        time.sleep(0.05)
 
 
 def _command_until_moved(host: Any, device: Device, rest: list[float], states: list[State],
@@ -395,7 +446,7 @@ def test_through_a_router_only_the_host_commands(tmp_path: Path, pki: Any) -> No
         n0 = len(states)
         for i, who in enumerate(("other_device", "device")):
             assert attack(H.zenoh_peer_config([rep], pki.files(who)), 1.0,
-                          seq0=1000 * (i + 1)) > 20
+                          seq0=1000 * (i + 1), admitted=True) > 20
             assert device.pulses() == rest, f"{who} through the router: the servos moved"
         assert not any(s.mode == Mode.ACTIVE for s in states[n0:])
         # info queries through the router: a thimble certificate gets no reply, and its
@@ -409,6 +460,17 @@ def test_through_a_router_only_the_host_commands(tmp_path: Path, pki: Any) -> No
         assert device.pulses() == rest, "a query through the router moved the servos"
         assert not any(s.mode == Mode.ACTIVE for s in states[n0:])
         assert host_info(host_config(pki, rep, "--mode", "client")), router_log.read_text()
+        # the positive control on the attackers' path through the router: the host's
+        # certificate gets every Info and its commands applied
+        control = query_attack(H.zenoh_peer_config([rep], pki.files("host")), 5,
+                               "info_request")
+        assert control == {"info": 5, "error": 0}, control
+        n_ctl = len(states)
+        n_control = attack(H.zenoh_peer_config([rep], pki.files("host")), 1.0, seq0=900_000,
+                           admitted=True)
+        assert any(s.mode == Mode.ACTIVE and s.d > 0 for s in states[n_ctl:]), \
+            "attack() with the host's certificate through the router moved nothing"
+        _wait_at_rest(device, rest)
         n_host = _command_until_moved(host, device, rest, states)
     finally:
         if host is not None:
@@ -421,6 +483,6 @@ def test_through_a_router_only_the_host_commands(tmp_path: Path, pki: Any) -> No
             router.kill()
             router.wait(5.0)
     assert code == 0 and device is not None
-    assert 0 < device.commands_applied() <= n_host
+    assert n_control < device.commands_applied() <= n_host + n_control
     text = device.log() + router_log.read_text()
     assert not any(m in text for m in H.PEM_MARKERS)

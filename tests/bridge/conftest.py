@@ -257,7 +257,11 @@ def _bridged_like_native(dev_session: zenoh.Session, host_session: zenoh.Session
         expected_info = decode(encode(wired.info))  # floats travel as binary32
         assert bridged.info == expected_info
         assert bridged.state is not None and bridged.state.device_id == device_id
-        assert 0.0 < bridged.loss_rate < 0.5  # every 20th state never sent: 5 % (+ drops)
+        # the fake leaves every 20th seq unsent: of the span the host saw, 1/20 lost (±1 at
+        # the ends), plus at most 2 % dropped by the transport on a loaded machine
+        span = bridged.received + bridged.lost
+        assert span / 20 - 1 <= bridged.lost <= span / 20 + 1 + 0.02 * span, (bridged.lost, span)
+        assert bridged.loss_rate == pytest.approx(bridged.lost / span)
         assert bridged.age is not None and bridged.age < 1.0
 
         # commands and info queries over Zenoh reach the wired side

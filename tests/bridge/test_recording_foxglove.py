@@ -41,7 +41,8 @@ def session(tmp_path_factory) -> tuple[Path, int, int]:
     t0 = time.time_ns()
     proc = subprocess.Popen(
         [sys.executable, "-m", "host.cli.main", "run", "--emulated-thimbles",
-         "--duration", "2", "--no-progress", "--record", str(rec), "--json"],
+         "--duration", "2", "--no-progress", "--record", str(rec), "--json",
+         "--rendering", "pose"],
         cwd=d, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "HOME": str(d)})
     try:
@@ -110,12 +111,21 @@ def test_replay_reads_the_new_and_the_old_time_base(session, tmp_path, monkeypat
     new = json.loads(r.stdout)
     assert new["complete"] is True
     # where the haptic path's latency goes, per thimble, from the recorded time stamps
+    # (medians over ≥ 100 samples each, one machine; the session renders poses, so every
+    # command's pose can be found in a later State): a State reaches the host within a
+    # loopback hop (≤ 15 ms: one 10 ms device period of slack for a loaded machine); the
+    # host's 100 Hz thimble tick uses it within its 10 ms period; a commanded pose shows in a
+    # State once the device's rate limits (8 rad/s, 0.1 m/s) let the platform reach it:
+    # 16–34 ms measured on a loaded machine (load 8-10), bound 50 ms
+    bounds_ms = {"sample_to_receive": 15.0, "receive_to_use": 10.0, "command_to_apply": 50.0}
     for name in ("thumb", "index"):
         lat = new["latency"][name]
         assert lat["clock"] == "shared"
-        for stage in ("sample_to_receive", "receive_to_use", "command_to_apply"):
-            assert 0 <= lat[stage]["median_ms"] < 100, (name, stage, lat)
-        assert lat["sample_to_apply"]["median_ms"] > 0
+        for stage, bound in bounds_ms.items():
+            assert lat[stage]["n"] >= 100 and 0 <= lat[stage]["median_ms"] <= bound, \
+                (name, stage, lat[stage])
+        assert lat["sample_to_apply"]["median_ms"] == pytest.approx(
+            sum(lat[k]["median_ms"] for k in bounds_ms), abs=0.01), lat
     # a format-1 file: no time origin, log time = session time
     monkeypatch.setattr(recording, "session_metadata", lambda _ns: {})
     old = tmp_path / "old.mcap"

@@ -250,11 +250,15 @@ def test_pi_thimble_run_notifies_systemd(tmp_path: Path,
         assert ready == b"READY=1\nSTATUS=device 1 (thimble) at 100 Hz, hardware emulated"
         time.sleep(2.0)
         pings = [t for t in r.times_of(b"WATCHDOG=1") if t >= t_ready]
+        span = time.monotonic() - t_ready
         gaps = [b - a for a, b in zip(pings, pings[1:], strict=False)]
-        # 0.2 s apart: about 10 in 2 s (one per period, 200, without the rate limit); the
-        # arrival times carry the receiver's scheduling jitter, so the median gap is checked
-        assert 5 <= len(pings) <= 12, pings
-        assert 0.15 < sorted(gaps)[len(gaps) // 2] < 0.6, gaps
+        # WATCHDOG_USEC/2 = 0.2 s apart, sent from the first 10 ms loop period after that
+        # (0.20-0.21 s; one per period, 200 in 2 s, without the rate limit): span/0.21 - 1 to
+        # span/0.2 + 1 of them. The arrival times carry the receiver's scheduling jitter, so
+        # the median gap is checked, within 10 ms below and 40 ms above (a late loop period)
+        assert span / 0.21 - 1 <= len(pings) <= span / 0.2 + 1, (span, pings)
+        median_gap = sorted(gaps)[len(gaps) // 2]
+        assert 0.19 <= median_gap <= 0.25, f"median gap {median_gap:.3f} s: {gaps}"
         # hung: a stopped process sends nothing (systemd's 0.4 s would expire)
         proc.send_signal(signal.SIGSTOP)
         time.sleep(0.5)  # a ping sent just before is surely received by now

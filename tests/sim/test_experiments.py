@@ -192,10 +192,15 @@ def test_cli_prints_one_json_object_and_writes_files(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "experiment_iii_n2.json").read_text())["seed"] == 3
 
 
-def test_cli_experiment_iv_is_offered(tmp_path: Path) -> None:
-    """iv runs through host.experiments.iv (its end-to-end test is in hil_tests)."""
-    import host.experiments.iv as iv
+def test_cli_experiment_iv_is_offered(capsys) -> None:
+    """`experiment iv` reaches host.experiments.iv's own checks (its end-to-end run is in
+    hil_tests): a finger stiffness out of its range is refused there, exit 2, the flag and
+    the range named (experiments i-iii do not take the flag), before any process starts."""
+    from host.cli.main import main
 
-    assert callable(iv.run)
-    p = _cli("experiment", "--help")
-    assert p.returncode == 0 and "iv" in p.stdout
+    assert main(["experiment", "iv", "--finger-stiffness", "1", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "--finger-stiffness 1.0 is not allowed; allowed: 50..10000 N/m" in err, err
+    with pytest.raises(SystemExit) as done:
+        main(["experiment", "--help"])
+    assert done.value.code == 0 and "{i,ii,iii,iv}" in capsys.readouterr().out
