@@ -41,15 +41,16 @@ demo: $(STAMP)
 test-tools: sshd mcap-node browser systemd-analyze
 
 # Two phases (conftest.py): every test but the real-time ones on 2 xdist workers, then the
-# real-time ones (`realtime` marker) one at a time with nothing else of the suite beside them.
-# Both phases always run; the target fails if either failed.
+# real-time ones (`realtime` marker) with nothing else of the suite beside them: those that
+# run the 1 kHz host one at a time, the light ones (device services) beside them on the other
+# worker. Both phases always run; the target fails if either failed.
 PYTEST_WORKERS ?= 2
 test: $(STAMP) test-tools
 	@rc=0; \
 	echo "== make test, phase 1 of 2: the suite but its real-time tests, $(PYTEST_WORKERS) workers"; \
 	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup -m "not realtime" || rc=$$?; \
-	echo "== make test, phase 2 of 2: the real-time tests, one at a time"; \
-	$(PY) -m pytest -p no:xdist -m realtime || rc=$$?; \
+	echo "== make test, phase 2 of 2: the real-time tests, nothing else beside them"; \
+	$(PY) -m pytest -n 2 --dist loadgroup -m realtime || rc=$$?; \
 	exit $$rc
 
 # The soak at length: hil_tests/test_soak.py with a steady window of SOAK_S seconds instead of

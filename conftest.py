@@ -1,12 +1,16 @@
 """Rules of the whole test suite (`tests/` and `hil_tests/`), in one place.
 
-- **Real-time tests run alone.** The tests listed in ``REALTIME`` hold timing bounds that are
-  requirements (SAFE within 100 ms, back within 2 s, a watchdog fed every 0.2 s, memory per
-  second over a soak, no State lost while the host keeps up with real time). They get the
-  ``realtime`` marker here, and `make test` runs them in a phase of their own, one at a time
-  with nothing else of the suite beside them, after the parallel phase (``-m "not
-  realtime"`` on 2 xdist workers). Every test that starts the 1 kHz host with its MuJoCo
-  team is in this set too: on 2 cores it needs one of them for itself.
+- **Real-time tests are never starved.** The tests listed here hold timing bounds that are
+  requirements (SAFE within 100 ms, back within 2 s or 5 s, a watchdog fed every 0.2 s,
+  memory per second over a soak, no State lost while the host keeps up with real time). They
+  get the ``realtime`` marker, and `make test` runs them in a phase of their own after the
+  parallel phase (``-m "not realtime"`` on 2 xdist workers), so nothing of the rest of the
+  suite runs beside them. In that phase the ones that start the 1 kHz host with its MuJoCo
+  team (``REALTIME_HOST``, about one core each) run one at a time, in one xdist group; the
+  light ones (``REALTIME_DEVICE``: device services at 100 Hz and the test's own host link,
+  a fifth of a core) run on the other worker beside them, at most one at a time: two cores
+  are never asked for more than about 1.2.
+- **Shared set-up stays shared.** The modules in ``WHOLE_MODULES`` run whole on one worker.
 - **Under CI nothing skips for a missing tool or privilege.** With ``CI=true`` in the
   environment a skipped test fails the run and names what was missing, except the tests that
   need a real Pi (``MAY_SKIP``, by name, for the reasons given there). Outside CI a skip still
@@ -20,15 +24,19 @@ from collections.abc import Generator
 
 import pytest
 
-#: node-id prefixes of the real-time tests (a file, or a file::test), and why each is one
-REALTIME: dict[str, str] = {
-    "hil_tests/test_teleop_hil.py": "the 1 kHz host; SIGKILL → SAFE ≤ 100 ms; back ≤ 2 s",
-    "hil_tests/test_network_faults.py::test_router": "the 1 kHz host; back ≤ 5 s",
+#: node-id prefixes (a file, or a file::test) of the real-time tests that run the 1 kHz host
+#: and its MuJoCo team, and the bounds they hold: one at a time
+REALTIME_HOST: dict[str, str] = {
+    "hil_tests/test_teleop_hil.py": "SIGKILL → SAFE ≤ 100 ms; feedback back ≤ 2 s",
+    "hil_tests/test_network_faults.py::test_router": "data flows again ≤ 5 s",
     "hil_tests/test_network_faults.py::test_fault_link_no_drop":
-        "the 1 kHz host; SAFE ≤ 100 ms in the blackout, ACTIVE within one resync period",
-    "hil_tests/test_soak.py": "the 1 kHz host; memory per second, no State lost in real time",
-    "hil_tests/test_session_e2e.py": "the 1 kHz session with its thimbles",
-    "hil_tests/test_haptic_rendering.py": "the 1 kHz session with its thimbles",
+        "SAFE ≤ 100 ms in the blackout, only there; ACTIVE ≤ 150 ms after it",
+    "hil_tests/test_soak.py": "memory per second, no State lost while the host keeps up",
+    "hil_tests/test_session_e2e.py": "the session's faults and its timing",
+    "hil_tests/test_haptic_rendering.py": "rendering while the host keeps real time",
+}
+#: the light real-time tests (device services at 100 Hz, the test's host link)
+REALTIME_DEVICE: dict[str, str] = {
     "hil_tests/test_device_service.py::test_safe_within_100ms":
         "SAFE ≤ 100 ms on the device clock",
     "hil_tests/test_device_service.py::test_state_at_configured_rate": "the State rate",
@@ -38,6 +46,18 @@ REALTIME: dict[str, str] = {
     "tests/firmware/test_sdnotify.py::test_pi_thimble_run_notifies_systemd":
         "a watchdog ping every 0.2 s",
 }
+
+#: modules whose tests share an expensive module-scoped fixture (a venv, a recorded session,
+#: an sshd, a fork server, keys) or a machine-wide resource (the deploy's staging folders in
+#: /tmp): each runs whole on one xdist worker (``--dist loadgroup``), its fixture made once
+WHOLE_MODULES = (
+    "tests/firmware/test_wheel.py",
+    "tests/bridge/test_recording_foxglove.py",
+    "tests/cli/test_cli_errors.py",
+    "tests/test_architecture.py",
+    "hil_tests/test_deploy_ssh.py",
+    "hil_tests/test_security.py",
+)
 
 #: the only tests that may skip under CI=true: they need a real Pi (THIMBLE_HIL=pi, or the
 #: buses of one), by node-id prefix, with the reason their skip gives
@@ -67,8 +87,15 @@ def _matches(nodeid: str, prefix: str) -> bool:
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` selects by marker
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
-        if any(_matches(item.nodeid, p) for p in REALTIME):
+        if any(_matches(item.nodeid, p) for p in REALTIME_HOST):
             item.add_marker(pytest.mark.realtime)
+            item.add_marker(pytest.mark.xdist_group(name="realtime-host"))
+        elif any(_matches(item.nodeid, p) for p in REALTIME_DEVICE):
+            item.add_marker(pytest.mark.realtime)
+            item.add_marker(pytest.mark.xdist_group(name="realtime-device"))
+        module = item.nodeid.split("::")[0]
+        if module in WHOLE_MODULES:
+            item.add_marker(pytest.mark.xdist_group(name=module))
 
 
 def skip_allowed(nodeid: str, reason: str) -> bool:

@@ -128,8 +128,9 @@ class Device:
         return int(m[-1])
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def pki(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """The credentials (read only by the tests): made once for the module."""
     return H.make_pki(tmp_path_factory.mktemp("pki"))
 
 

@@ -1,7 +1,7 @@
 """A soak of the whole system in real processes.
 
-Two device services and `thimble-host run` (the scripted pick and place, then holding) for
-the warm-up and a steady window, nothing injected. Measured:
+Two device services and `thimble-host run` (the scripted pick and place, then at rest) for
+the pick and place and a steady window after it, nothing injected. Measured:
 - the resident memory (psutil RSS) of every process, sampled every ``SAMPLE_S``: over the
   steady window after the warm-up, its growth rate (the Theil-Sen slope: the median of the
   slopes between every two samples, so a single allocator step does not count as a trend)
@@ -29,10 +29,11 @@ from pi_thimble.protocol import Reject
 
 #: the steady window [s] (`make soak`: THIMBLE_SOAK_S=300)
 WINDOW_S = float(os.environ.get("THIMBLE_SOAK_S", "30"))
-#: [s] after the host started: its start-up (MuJoCo scene, Zenoh) and the 13.5 s scripted
-#: pick and place, after which the team holds (the steady state)
-WARMUP_S = 20.0
-SOAK_S = WARMUP_S + WINDOW_S + 2.0  # session time [s]
+#: the scripted pick and place (docs/session.md: 2 + 3 + 2 + 3 + 2 + 1.5 s); the steady
+#: window starts ``SETTLE_S`` after the thimbles' last asked force (the release), an event
+#: in their States, so a host slower than real time only delays it
+SCRIPT_S, SETTLE_S = 13.5, 2.0
+SOAK_S = SCRIPT_S + SETTLE_S + WINDOW_S + 3.0  # session time [s]
 SAMPLE_S = 0.5
 #: RSS growth rate bound over the steady window [KB/s] (measured: see hil_tests/README.md;
 #: the old bound, 5 MB over 80 s, let 60 KB/s through)
@@ -64,7 +65,7 @@ def test_soak_memory_flat_no_message_lost(team_factory, host_run_factory, observ
         now = time.monotonic()
         for k, p in procs.items():
             try:
-                rss[k].append((now - run.t_start, p.memory_info().rss / 2**20))
+                rss[k].append((now, p.memory_info().rss / 2**20))
             except psutil.NoSuchProcess:
                 pass
         time.sleep(SAMPLE_S)
@@ -76,14 +77,19 @@ def test_soak_memory_flat_no_message_lost(team_factory, host_run_factory, observ
         if t.emulated:
             t.service.stop()
             applied[t.name] = t.service.applied_commands()
+    # the release: the last State of any thimble with a force asked (monotonic, one clock)
+    asked = [t for th in team for t, st in obs.of(th.device_id) if st.force_target > 0.1]
+    assert asked, "no thimble was ever asked for a force: no pick and place"
+    t0 = max(asked) + SETTLE_S
     growth = {}
     for k, xs in rss.items():
-        w = [(ts, m) for ts, m in xs if WARMUP_S <= ts <= xs[-1][0] - SAMPLE_S]
+        w = [(ts, m) for ts, m in xs if t0 <= ts <= xs[-1][0] - SAMPLE_S]
         # the window is really there: samples over at least 80 % of it
-        assert len(w) >= 10 and w[-1][0] - w[0][0] >= 0.8 * WINDOW_S, (k, xs)
+        assert len(w) >= 10 and w[-1][0] - w[0][0] >= 0.8 * WINDOW_S, \
+            (k, f"{w[-1][0] - w[0][0] if w else 0:.1f} s of steady window", xs)
         growth[k] = 1024.0 * theil_sen_slope(w)  # [KB/s]
-    figures = {"rss_mb_after_warmup": {k: round(statistics.median(
-                   [m for ts, m in xs if ts >= WARMUP_S][:5]), 1) for k, xs in rss.items()},
+    figures = {"rss_mb_at_window_start": {k: round(statistics.median(
+                   [m for ts, m in xs if ts >= t0][:5]), 1) for k, xs in rss.items()},
                "rss_growth_kb_s": {k: round(v, 2) for k, v in growth.items()},
                "window_s": WINDOW_S,
                "wall_s": summary["wall_s"], "realtime_factor": summary["realtime_factor"]}
