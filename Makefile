@@ -48,9 +48,9 @@ PYTEST_WORKERS ?= 2
 test: $(STAMP) test-tools
 	@rc=0; \
 	echo "== make test, phase 1 of 2: the suite but its real-time tests, $(PYTEST_WORKERS) workers"; \
-	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup -m "not realtime" || rc=$$?; \
+	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup -m "not realtime" --durations=15 || rc=$$?; \
 	echo "== make test, phase 2 of 2: the real-time tests, nothing else beside them"; \
-	$(PY) -m pytest -n 2 --dist loadgroup -m realtime || rc=$$?; \
+	$(PY) -m pytest -n 2 --dist loadgroup -m realtime --durations=15 || rc=$$?; \
 	exit $$rc
 
 # The soak at length: hil_tests/test_soak.py with a steady window of SOAK_S seconds instead of

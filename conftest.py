@@ -32,6 +32,7 @@ REALTIME_HOST: dict[str, str] = {
     "hil_tests/test_network_faults.py::test_fault_link_no_drop":
         "SAFE ≤ 100 ms in the blackout, only there; ACTIVE ≤ 150 ms after it",
     "hil_tests/test_soak.py": "memory per second, no State lost while the host keeps up",
+    "tests/bridge/test_recording_foxglove.py": "the haptic path's latency per stage",
     "hil_tests/test_session_e2e.py": "the session's faults and its timing",
     "hil_tests/test_haptic_rendering.py": "rendering while the host keeps real time",
 }
@@ -40,6 +41,8 @@ REALTIME_DEVICE: dict[str, str] = {
     "hil_tests/test_device_service.py::test_safe_within_100ms":
         "SAFE ≤ 100 ms on the device clock",
     "hil_tests/test_device_service.py::test_state_at_configured_rate": "the State rate",
+    "hil_tests/test_device_service.py::test_bad_commands_rejected":
+        "a duplicate and a stale command sent while good ones flow (DROP: none may be lost)",
     "hil_tests/test_multi_thimble.py::test_one_process_serves":
         "the State period, and ACTIVE all along (a 50 ms watchdog)",
     "hil_tests/test_one_frame_attacks.py": "every State ACTIVE all along (a 50 ms watchdog)",
@@ -52,7 +55,6 @@ REALTIME_DEVICE: dict[str, str] = {
 #: /tmp): each runs whole on one xdist worker (``--dist loadgroup``), its fixture made once
 WHOLE_MODULES = (
     "tests/firmware/test_wheel.py",
-    "tests/bridge/test_recording_foxglove.py",
     "tests/cli/test_cli_errors.py",
     "tests/test_architecture.py",
     "hil_tests/test_deploy_ssh.py",

@@ -13,8 +13,9 @@ the pick and place and a steady window after it, nothing injected. Measured:
 `make test` holds a 30 s steady window; `make soak` (and CI after `make test`) the same test
 with ``THIMBLE_SOAK_S=300``. What the short window still proves: a leak per control tick or
 per message (1000 ticks/s in the host; 100 States and 100 commands/s per thimble) of more
-than about 20 bytes in the host or 50 bytes per message in a device exceeds the 20 KB/s bound
-within it; slower leaks (a few bytes per second) need the long window.
+than about 20 bytes a tick in the host or 100 bytes a message in a device exceeds the 20 KB/s
+bound within it (measured 1.7-2.0 KB/s for every process, on a machine loaded to 9); slower
+leaks need the long window.
 """
 
 from __future__ import annotations
@@ -35,8 +36,8 @@ WINDOW_S = float(os.environ.get("THIMBLE_SOAK_S", "30"))
 SCRIPT_S, SETTLE_S = 13.5, 2.0
 SOAK_S = SCRIPT_S + SETTLE_S + WINDOW_S + 3.0  # session time [s]
 SAMPLE_S = 0.5
-#: RSS growth rate bound over the steady window [KB/s] (measured: see hil_tests/README.md;
-#: the old bound, 5 MB over 80 s, let 60 KB/s through)
+#: RSS growth rate bound over the steady window [KB/s] (measured 1.7-2.0 KB/s; the old
+#: bound, 5 MB over 80 s, let 60 KB/s through)
 MAX_GROWTH_KB_S = 20.0
 LOSS_STARVED = 0.002  # loss allowed only when the host could not keep up with real time
 

@@ -18,18 +18,24 @@ from host.bridge.discovery import ThimbleDirectory
 
 def test_bridge_warns_when_the_device_id_does_not_match(null_modem, fake_thimble, prefix,
                                                         endpoint, processes, stop_process,
-                                                        thimble_host_argv) -> None:
+                                                        thimble_host_argv, tmp_path) -> None:
     fake_thimble(lambda on_msg, info: SerialLink(null_modem.path_a, "device", 24,
                                                  on_message=on_msg, info_provider=info),
                  24, rate_hz=100.0)
-    proc = subprocess.Popen(
-        thimble_host_argv("bridge", f"serial://{null_modem.path_b}", "--device-id", "25",
-                          "--prefix", prefix, "--listen", endpoint),
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err_path = tmp_path / "bridge.err"
+    with open(err_path, "w") as err_file:
+        proc = subprocess.Popen(
+            thimble_host_argv("bridge", f"serial://{null_modem.path_b}", "--device-id", "25",
+                              "--prefix", prefix, "--listen", endpoint),
+            stdout=subprocess.DEVNULL, stderr=err_file, text=True)
     processes.append(proc)
-    time.sleep(4.0)
+    # the warning comes once the bridge has seen wrong-id frames for 2 s: wait for it
+    deadline = time.monotonic() + 30.0
+    while "WARNING: forwarding nothing" not in err_path.read_text():
+        assert proc.poll() is None and time.monotonic() < deadline, err_path.read_text()
+        time.sleep(0.05)
     assert stop_process(proc) == 0
-    _, err = proc.communicate(timeout=5.0)
+    err = err_path.read_text()
     assert "WARNING: forwarding nothing" in err and "--device-id 25" in err, err
     assert "0 states" in err
 
