@@ -129,7 +129,10 @@ def test_safe_within_100ms_after_commands_stop_and_active_again(service_factory,
     assert last is not None
     t_stop = time.monotonic()
     first_safe = host.wait_for(lambda s: s.mode == Mode.SAFE, timeout=2.0, since=t_stop - 1.0)
-    at_rest = host.wait_for(_safe, timeout=2.0, since=t_stop - 1.0)
+    # the safe pose reached in that SAFE (not the INIT State of the start, also at rest)
+    at_rest = host.wait_for(lambda s: s.mode == Mode.SAFE and _safe(s)
+                            and s.t_device >= first_safe.t_device, timeout=2.0,
+                            since=t_stop - 1.0)
     assert first_safe.reason == ModeReason.WATCHDOG
     assert first_safe.watchdog_trips >= 1
     # device timestamps, against the host's send time of the last command (same clock; the
