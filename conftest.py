@@ -34,6 +34,8 @@ REALTIME_HOST: dict[str, str] = {
     "hil_tests/test_soak.py": "memory per second, no State lost while the host keeps up",
     "tests/bridge/test_recording_foxglove.py": "the haptic path's latency per stage",
     "hil_tests/test_session_e2e.py": "the session's faults and its timing",
+    "hil_tests/test_session_faults.py":
+        "thimbles ACTIVE throughout a recorder stall; SAFE ≤ 150 ms after a hung loop",
     "hil_tests/test_haptic_rendering.py": "rendering while the host keeps real time",
 }
 #: the light real-time tests (device services at 100 Hz, the test's host link)

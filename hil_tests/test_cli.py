@@ -44,7 +44,7 @@ def test_every_subcommand_explains_itself(capsys: Any) -> None:
     top-level help lists every subcommand with a description."""
     import argparse
 
-    from pi_thimble.cli import build_parser, main
+    from pi_thimble.cli.main import build_parser, main
 
     subs = _subparsers(build_parser())
     assert set(DOCUMENTED_FLAGS) <= set(subs), sorted(subs)

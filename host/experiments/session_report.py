@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -49,9 +48,13 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from pi_thimble.protocol import Mode
 
 from host.controller.mappings import internal_force  # noqa: E402
 from host.errors import ControllerError  # noqa: E402
+from host.experiments.latency_report import latency_stages
+from host.experiments.metrics import object_dropped
+from host.experiments.outcome import clean  # noqa: E402
 
 MANIPULATION = ("lift", "carry", "place")
 GRASP = ("close", "lift", "carry", "place", "open")
@@ -77,8 +80,6 @@ def _nan(x: Any) -> Any:
 def _mode_value(v: Any) -> int:
     """A recorded thimble mode as its number: recordings store the name (``"ACTIVE"``), older
     ones the number."""
-    from pi_thimble.protocol import Mode
-
     return int(Mode[v]) if isinstance(v, str) else int(v)
 
 
@@ -134,7 +135,9 @@ def series(rec: dict[str, list[tuple[float, dict]]]) -> dict[str, Any]:
     return out
 
 
-def _window(s: dict[str, Any], phases: tuple[str, ...]) -> np.ndarray:
+def window(s: dict[str, Any], phases: tuple[str, ...]) -> np.ndarray:
+    """The samples in the scripted operator's ``phases`` (without phase labels, a real
+    operator: the engaged ones)."""
     ph = s["phase"]
     if ph.size and np.any(ph != ""):
         return np.isin(ph, phases)
@@ -183,8 +186,6 @@ def dropped(s: dict[str, Any], *, max_offset: float = 0.03, min_force: float = 0
     Fails closed: raises :class:`MetricsError` when the recording has no object pose, or
     when a control tick of the held window has no object sample at the same session time
     (both are written on every recorded tick; ``/sim/object`` carries the tick's ``t``)."""
-    from host.experiments.metrics import object_dropped
-
     if "obj_p" not in s:
         raise MetricsError("the recording has no /sim/object: whether the object was dropped "
                            "cannot be judged (allowed: a recording of the simulated team)")
@@ -193,7 +194,7 @@ def dropped(s: dict[str, Any], *, max_offset: float = 0.03, min_force: float = 0
     kc = np.clip(k, 0, max(obj_t.size - 1, 0))
     has = (k < obj_t.size) & (np.abs(obj_t[kc] - t) <= 1e-9) if obj_t.size else \
         np.zeros(t.shape, bool)
-    held = _window(s, MANIPULATION) & s["engaged"]
+    held = window(s, MANIPULATION) & s["engaged"]
     if np.any(held & ~has):
         raise MetricsError(f"/sim/object has no sample at {int(np.sum(held & ~has))} of the "
                            f"{int(held.sum())} held control ticks (/subtask/state: {t.size} "
@@ -306,8 +307,8 @@ def haptic_verdict(m: dict[str, Any], s_h: float) -> tuple[bool, str]:
 
 def metrics(s: dict[str, Any]) -> dict[str, Any]:
     """The (iv) metrics (see the module docstring for the windows)."""
-    man = _window(s, MANIPULATION)
-    grasp = _window(s, GRASP)
+    man = window(s, MANIPULATION)
+    grasp = window(s, GRASP)
     out: dict[str, Any] = {}
     e = s["v_c"][:, :3] - s["v_c_d"][:, :3]
     if man.any():
@@ -443,7 +444,6 @@ def report(rec: dict[str, list[tuple[float, dict]]], out_dir: Path, stem: str,
     s = series(rec)
     m = metrics(s)
     m["goals"] = goal_check(m) if "velocity_error_min" in m else {}
-    from host.experiments.latency_report import latency_stages
 
     m["latency"] = latency_stages(rec)  # per stage of the haptic path, per thimble
     out = Path(out_dir)
@@ -451,27 +451,5 @@ def report(rec: dict[str, list[tuple[float, dict]]], out_dir: Path, stem: str,
     fv = figure_velocity(s, out / f"{stem}_velocity.png", title and f"{title}: velocity")
     ff = figure_force(s, out / f"{stem}_force.png", title and f"{title}: internal force")
     m["figures"] = [str(fv), str(ff)]
-    (out / f"{stem}.json").write_text(json.dumps(_clean(m), indent=2) + "\n")
+    (out / f"{stem}.json").write_text(json.dumps(clean(m), indent=2) + "\n")
     return m
-
-
-def _clean(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if isinstance(x, float | np.floating):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
-
-
-def report_failures(label: str, failures: list[str], check: bool) -> int:
-    """Print each failure to stderr; the exit code (1 with ``check`` and failures, else 0)."""
-    for f in failures:
-        print(f"FAILED: {label}: {f}", file=sys.stderr)
-    if not failures:
-        print(f"{label}: ok (no drop, pads in contact, target reached, goals met)",
-              file=sys.stderr)
-    return 1 if (check and failures) else 0

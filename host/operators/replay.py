@@ -23,6 +23,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 
+from host.operators.backends import OperatorContext, ReplaySpec
 from host.operators.base import (
     OperatorConfigError,
     OperatorError,
@@ -31,6 +32,7 @@ from host.operators.base import (
     OperatorSource,
     sample_from_dict,
 )
+from host.recording.recorder import read_recording
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +40,6 @@ log = logging.getLogger(__name__)
 def load_operator_samples(path: str | os.PathLike[str], channel: str = "/operator"
                           ) -> list[tuple[float, OperatorSample]]:
     """[(log time [s], sample), ...] of one channel of a recording; bad messages skipped."""
-    from host.recording.recorder import read_recording  # lazy: recording imports base
 
     rec = read_recording(path, [channel])
     out: list[tuple[float, OperatorSample]] = []
@@ -165,3 +166,8 @@ class ReplayOperator(OperatorSource):
             return None
         now = self._clock()
         return self._deliver(g, now)
+
+
+def open_replay(spec: ReplaySpec, ctx: OperatorContext) -> ReplayOperator:
+    """The ``replay:PATH`` back end (host.operators.backends)."""
+    return ReplayOperator(spec.path)

@@ -43,6 +43,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from pi_thimble.zenoh_config import make_config
+from pi_thimble.zenoh_session import settle_after_close
+
 from sim.team.errors import TeamSimError
 
 if TYPE_CHECKING:
@@ -150,7 +153,6 @@ class FaultLink:
     def __init__(self, params: FaultParams, prefix: str, listen: Sequence[str],
                  connect: Sequence[str]) -> None:
         import zenoh
-        from pi_thimble.zenoh_config import make_config
 
         self.p = params
         self.prefix = prefix
@@ -235,7 +237,7 @@ class FaultLink:
                     self.tokens[key] = self.host_side.liveliness().declare_token(key)
                 elif sample.kind != self._z.SampleKind.PUT and key in self.tokens:
                     self.tokens.pop(key).undeclare()
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - a callback must not raise into Zenoh
             log.exception("liveliness mirror failed")
 
     # ------------------------------------------------------------------ threads
@@ -296,13 +298,13 @@ class FaultLink:
                     if r.ok is not None:
                         q.reply(str(r.ok.key_expr), r.ok.payload.to_bytes())
                         self.info_answered += 1
-            except Exception:  # noqa: BLE001
+            except Exception:  # noqa: BLE001 - one bad query must not stop the link
                 log.exception("info query forwarding failed")
             finally:
                 try:
                     q.drop()
-                except Exception:  # noqa: BLE001
-                    pass
+                except Exception as exc:  # noqa: BLE001 - the query is over either way
+                    log.debug("info query drop failed: %s", exc)
 
     # ------------------------------------------------------------------ results
     def stats(self) -> dict[str, Any]:
@@ -327,13 +329,13 @@ class FaultLink:
         for e in reversed(self._entities):
             try:
                 e.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
+            except Exception as exc:  # noqa: BLE001 - closing the rest matters more
+                log.debug("undeclare of %s failed: %s", e, exc)
         for s in (self.device_side, self.host_side):
             try:
                 s.close()
-            except Exception:  # noqa: BLE001
-                pass
+            except Exception as exc:  # noqa: BLE001 - as above
+                log.debug("close of a Zenoh session failed: %s", exc)
 
 
 def _write(path: Path | None, stats: dict[str, Any]) -> None:
@@ -396,7 +398,6 @@ def main(argv: list[str] | None = None) -> int:
         link.close()
         stats = link.stats()
         _write(args.stats_file, stats)
-        from pi_thimble.zenoh_session import settle_after_close
 
         settle_after_close()
     print(json.dumps(stats), flush=True)

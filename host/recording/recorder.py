@@ -44,6 +44,11 @@ FORMAT_NAME = "thimble-host-recording"
 FORMAT_VERSION = 2  # 2: wall-clock log times (time_origin_ns); 1: session seconds from 0
 PROFILE = ""  # no ROS profile: plain JSON channels
 OPERATOR_CHANNEL = "/operator"
+#: a message on this channel says how many messages were dropped before the recorder
+#: (host.recording.process): the recording is then incomplete
+DROPPED_CHANNEL = "/recording/dropped"
+#: the first bytes of every MCAP file
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 #: Schema of the /operator channel (``OperatorSample.to_dict`` of host.operators.base).
 OPERATOR_SCHEMA: dict[str, Any] = {
@@ -192,7 +197,7 @@ def time_to_ns(t: float) -> int:
     return int(round(float(t) * 1e9))
 
 
-def _check_channel(channel: str) -> None:
+def check_channel(channel: str) -> None:
     if not isinstance(channel, str) or not channel.startswith("/") or len(channel) < 2:
         raise RecordingError(f"channel {channel!r} is not allowed; allowed: a topic name "
                              "starting with '/', e.g. '/operator'")
@@ -221,6 +226,17 @@ def session_metadata(time_origin_ns: int) -> dict[str, str]:
 
 
 # ---------------------------------------------------------------- writing
+
+@runtime_checkable
+class MessageSink(Protocol):
+    """What the session writes on: a recorder (`Recorder`, `RecorderProcess`) or a tap
+    around one (the scene, the live view)."""
+
+    def write(self, channel: str, t: float, message: Any) -> None: ...
+
+    @property
+    def counts(self) -> dict[str, int]: ...
+
 
 class RecorderBase:
     """What every recorder shares (`Recorder`, and `host.recording.process`'s one):
@@ -301,7 +317,7 @@ class Recorder(RecorderBase):
         ``schema_name``: the schema's name (default: the topic, '/robots/state' →
         'robots.state'); a well-known one such as 'foxglove.FrameTransforms' lets viewers
         recognise the messages."""
-        _check_channel(channel)
+        check_channel(channel)
         with self._lock:
             self._register_locked(channel, schema, example, schema_name)
 
@@ -344,7 +360,7 @@ class Recorder(RecorderBase):
         self._write_data(channel, t, encode_json_message(message), message)
 
     def _write_data(self, channel: str, t: float, data: bytes, message: Any) -> None:
-        _check_channel(channel)
+        check_channel(channel)
         ns = self.time_origin_ns + time_to_ns(t)
         with self._lock:
             cid = self._register_locked(channel, None,
@@ -380,8 +396,8 @@ class Recorder(RecorderBase):
     def __del__(self) -> None:  # last resort: never leave a file without its footer
         try:
             self.close()
-        except Exception:  # noqa: BLE001 - nothing sensible to do at interpreter exit
-            pass
+        except Exception as exc:  # noqa: BLE001 - nothing more to do at interpreter exit
+            log.debug("recording %s: close at exit failed: %s", self.path, exc)
 
 
 # ---------------------------------------------------------------- reading
@@ -422,8 +438,8 @@ def time_origin_ns(path: str | os.PathLike[str]) -> int:
                     return int(r.metadata.get("time_origin_ns", 0))
                 if isinstance(r, Message):
                     break
-    except Exception:  # noqa: BLE001 - a damaged start: treat as format 1
-        pass
+    except Exception as exc:  # noqa: BLE001 - a damaged start: treat as format 1
+        log.debug("recording %s: no time origin read (%s): format 1 assumed", path, exc)
     return 0
 
 
@@ -453,6 +469,10 @@ def is_complete(path: str | os.PathLike[str]) -> tuple[bool, str]:
         return False, "no valid summary and footer: the writer did not close it"
     if summary is None:
         return False, "no summary section (the writer did not close it)"
+    dropped = [cid for cid, ch in summary.channels.items() if ch.topic == DROPPED_CHANNEL]
+    if dropped:
+        return False, ("messages were dropped before they reached the recorder (see the "
+                       f"{DROPPED_CHANNEL} channel)")
     return True, ""
 
 

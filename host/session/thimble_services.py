@@ -18,12 +18,18 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+import zenoh
+from pi_thimble.config_toml import dumps
+from pi_thimble.links.zenoh_link import ZenohLink
 from pi_thimble.net import free_port
+from pi_thimble.zenoh_config import add_zenoh_arguments, config_from, make_config
 
+from host.bridge.client import ThimbleClient
 from host.errors import ControllerError
 
 log = logging.getLogger(__name__)
@@ -90,8 +96,6 @@ def service_toml(spec: ThimbleSpec, calibration_path: Path, prefix: str = DEFAUL
     ``<keys>/devices/<name>``): then it listens on ``tls/`` with mutual TLS and its ACL
     (only pt-host may command it); without it, plain TCP on loopback.
     """
-    from pi_thimble.config_toml import dumps
-
     ep = tls_endpoint(spec.endpoint) if tls_dir is not None else spec.endpoint
     link: dict[str, Any] = {"type": "zenoh", "mode": "peer", "connect": [], "listen": [ep],
                             "prefix": prefix, "multicast_scouting": False,
@@ -128,8 +132,6 @@ def rig_toml(specs: list[ThimbleSpec], workdir: Path, prefix: str = DEFAULT_PREF
     """One-Pi rig: the ``[[thimbles]]`` config of one emulated service serving every spec on
     one loopback port (the first spec's), thimble k on ADC input k and PCA9685 channels
     4k..4k+2, each with its own calibration file in ``workdir``."""
-    from pi_thimble.config_toml import dumps
-
     thimbles: list[dict[str, Any]] = []
     for k, spec in enumerate(specs):
         entry: dict[str, Any] = {
@@ -364,18 +366,15 @@ class ThimbleServices:
         return list(dict.fromkeys(s.endpoint for s in self.specs))  # one with one_process
 
 
-def host_zenoh_config(endpoints: list[str], keys_dir: Path | None = None) -> Any:
+def host_zenoh_config(endpoints: list[str], keys_dir: Path | None = None) -> zenoh.Config:
     """A peer config that connects to every device endpoint; no listener, no multicast.
 
     keys_dir: a `thimble-host keys` directory: mutual TLS as ``pt-host`` with the host's
     access control (states only from the directory's thimble certificates).
     """
-    from pi_thimble.zenoh_config import config_from, make_config
-
     if keys_dir is not None:
         import argparse
 
-        from pi_thimble.zenoh_config import add_zenoh_arguments
 
         ap = argparse.ArgumentParser()
         add_zenoh_arguments(ap)
@@ -384,7 +383,7 @@ def host_zenoh_config(endpoints: list[str], keys_dir: Path | None = None) -> Any
     return make_config(mode="peer", connect=endpoints, listen=(), multicast_scouting=False)
 
 
-def wait_for(predicate: Any, timeout: float, poll: float = 0.02) -> bool:
+def wait_for(predicate: Callable[[], bool], timeout: float, poll: float = 0.02) -> bool:
     """Poll ``predicate()`` until true or ``timeout`` [s] passed; returns its last value."""
     end = time.monotonic() + timeout
     while True:
@@ -393,3 +392,22 @@ def wait_for(predicate: Any, timeout: float, poll: float = 0.02) -> bool:
         if time.monotonic() > end:
             return False
         time.sleep(poll)
+
+
+def open_clients(session: zenoh.Session, specs: list[ThimbleSpec], prefix: str = DEFAULT_PREFIX,
+                 stale_after: float = 0.15, timeout: float = 20.0) -> dict[str, ThimbleClient]:
+    """One ThimbleClient per spec over a shared Zenoh session; waits for every first state
+    (RuntimeError names the missing ones)."""
+    clients: dict[str, ThimbleClient] = {}
+    try:
+        for s in specs:
+            link = ZenohLink(session, prefix, "host", s.device_id)
+            clients[s.name] = ThimbleClient(link, stale_after=stale_after, owns_link=True)
+        if not wait_for(lambda: all(c.state() is not None for c in clients.values()), timeout):
+            missing = [n for n, c in clients.items() if c.state() is None]
+            raise RuntimeError(f"no state from thimble(s) {missing} within {timeout:g} s")
+    except BaseException:
+        for c in clients.values():
+            c.close()
+        raise
+    return clients
