@@ -49,7 +49,9 @@ def theil_sen_slope(xs: list[tuple[float, float]]) -> float:
     return statistics.median(slopes)
 
 
-pytestmark = pytest.mark.timeout(120 + 2 * SOAK_S)
+#: the session is paced to wall time: on a loaded machine (real-time factor 0.2) it takes
+#: five times its length
+pytestmark = pytest.mark.timeout(120 + 6 * SOAK_S)
 
 
 def test_soak_memory_flat_no_message_lost(team_factory, host_run_factory, observer_factory,
