@@ -1,16 +1,26 @@
-"""A short soak (about 2 minutes) of the whole system in real processes.
+"""A soak of the whole system in real processes.
 
-Two device services and `thimble-host run` (the scripted pick and place, then holding) for
-``SOAK_S`` of session time, nothing injected. Measured:
-- the resident memory (psutil RSS) of every process, sampled every 2 s: after a warm-up it
-  does not grow beyond ``MAX_GROWTH_MB`` (median of the last samples against the first ones);
+Two device services and `thimble-host run` (the scripted pick and place, then at rest) for
+the pick and place and a steady window after it, nothing injected. Measured:
+- the resident memory (psutil RSS) of every process, sampled every ``SAMPLE_S``: over the
+  steady window after the warm-up, its growth rate (the Theil-Sen slope: the median of the
+  slopes between every two samples, so a single allocator step does not count as a trend)
+  stays below ``MAX_GROWTH_KB_S`` per process;
 - no message lost: no State sequence gap at the host (its clients' counters), and every
   command the host sent was applied or rejected on the device (the device's own counters:
   "commands applied" in its exit log, ``rejected`` in its last State).
+
+`make test` holds a 30 s steady window; `make soak` (and CI after `make test`) the same test
+with ``THIMBLE_SOAK_S=300``. What the short window still proves: a leak per control tick or
+per message (1000 ticks/s in the host; 100 States and 100 commands/s per thimble) of more
+than about 20 bytes a tick in the host or 100 bytes a message in a device exceeds the 20 KB/s
+bound within it (measured 1.7-2.0 KB/s for every process, on a machine loaded to 9); slower
+leaks need the long window.
 """
 
 from __future__ import annotations
 
+import os
 import statistics
 import time
 
@@ -18,13 +28,30 @@ import psutil
 import pytest
 from pi_thimble.protocol import Reject
 
-SOAK_S = 110.0  # session time [s]; + start-up and the warm-up ≈ 2 min
-WARMUP_S = 25.0  # [s] after the host started
-SAMPLE_S = 2.0
-MAX_GROWTH_MB = 5.0
+#: the steady window [s] (`make soak`: THIMBLE_SOAK_S=300)
+WINDOW_S = float(os.environ.get("THIMBLE_SOAK_S", "30"))
+#: the scripted pick and place (docs/session.md: 2 + 3 + 2 + 3 + 2 + 1.5 s); the steady
+#: window starts ``SETTLE_S`` after the thimbles' last asked force (the release), an event
+#: in their States, so a host slower than real time only delays it
+SCRIPT_S, SETTLE_S = 13.5, 2.0
+SOAK_S = SCRIPT_S + SETTLE_S + WINDOW_S + 3.0  # session time [s]
+SAMPLE_S = 0.5
+#: RSS growth rate bound over the steady window [KB/s] (measured 1.7-2.0 KB/s; the old
+#: bound, 5 MB over 80 s, let 60 KB/s through)
+MAX_GROWTH_KB_S = 20.0
 LOSS_STARVED = 0.002  # loss allowed only when the host could not keep up with real time
 
-pytestmark = pytest.mark.timeout(400)
+
+def theil_sen_slope(xs: list[tuple[float, float]]) -> float:
+    """Median of the pairwise slopes (y2 - y1) / (t2 - t1) of (t, y) samples."""
+    slopes = [(b[1] - a[1]) / (b[0] - a[0]) for i, a in enumerate(xs) for b in xs[i + 1:]
+              if b[0] > a[0]]
+    return statistics.median(slopes)
+
+
+#: the session is paced to wall time: on a loaded machine (real-time factor 0.2) it takes
+#: five times its length
+pytestmark = pytest.mark.timeout(120 + 6 * SOAK_S)
 
 
 def test_soak_memory_flat_no_message_lost(team_factory, host_run_factory, observer_factory,
@@ -41,7 +68,7 @@ def test_soak_memory_flat_no_message_lost(team_factory, host_run_factory, observ
         now = time.monotonic()
         for k, p in procs.items():
             try:
-                rss[k].append((now - run.t_start, p.memory_info().rss / 2**20))
+                rss[k].append((now, p.memory_info().rss / 2**20))
             except psutil.NoSuchProcess:
                 pass
         time.sleep(SAMPLE_S)
@@ -53,14 +80,21 @@ def test_soak_memory_flat_no_message_lost(team_factory, host_run_factory, observ
         if t.emulated:
             t.service.stop()
             applied[t.name] = t.service.applied_commands()
+    # the release: the last State of any thimble with a force asked (monotonic, one clock)
+    asked = [t for th in team for t, st in obs.of(th.device_id) if st.force_target > 0.1]
+    assert asked, "no thimble was ever asked for a force: no pick and place"
+    t0 = max(asked) + SETTLE_S
     growth = {}
     for k, xs in rss.items():
-        w = [m for ts, m in xs if ts >= WARMUP_S and ts <= xs[-1][0] - SAMPLE_S]
-        assert len(w) >= 10, (k, xs)
-        growth[k] = statistics.median(w[-5:]) - statistics.median(w[:5])
-    figures = {"rss_mb_after_warmup": {k: round(statistics.median(
-                   [m for ts, m in xs if ts >= WARMUP_S][:5]), 1) for k, xs in rss.items()},
-               "rss_growth_mb": {k: round(v, 2) for k, v in growth.items()},
+        w = [(ts, m) for ts, m in xs if t0 <= ts <= xs[-1][0] - SAMPLE_S]
+        # the window is really there: samples over at least 80 % of it
+        assert len(w) >= 10 and w[-1][0] - w[0][0] >= 0.8 * WINDOW_S, \
+            (k, f"{w[-1][0] - w[0][0] if w else 0:.1f} s of steady window", xs)
+        growth[k] = 1024.0 * theil_sen_slope(w)  # [KB/s]
+    figures = {"rss_mb_at_window_start": {k: round(statistics.median(
+                   [m for ts, m in xs if ts >= t0][:5]), 1) for k, xs in rss.items()},
+               "rss_growth_kb_s": {k: round(v, 2) for k, v in growth.items()},
+               "window_s": WINDOW_S,
                "wall_s": summary["wall_s"], "realtime_factor": summary["realtime_factor"]}
     for t in team:
         th = summary["thimbles"][t.name]
@@ -73,7 +107,8 @@ def test_soak_memory_flat_no_message_lost(team_factory, host_run_factory, observ
     print("soak:", figures)
     record_property("soak", figures)
     for k, g in growth.items():
-        assert g <= MAX_GROWTH_MB, (k, figures)
+        assert g <= MAX_GROWTH_KB_S, (f"{k}: RSS grows {g:.1f} KB/s over the steady window "
+                                      f"(bound {MAX_GROWTH_KB_S} KB/s)", figures)
     # nothing is injected: no loss while the host kept up with real time. Streams use
     # congestion control DROP (docs/architecture.md): on a starved machine (the host's 1 kHz loop
     # lagging) a few samples may be dropped by design — then at most LOSS_STARVED of them.

@@ -1,0 +1,139 @@
+"""Rules of the whole test suite (`tests/` and `hil_tests/`), in one place.
+
+- **Real-time tests are never starved.** The tests listed here hold timing bounds that are
+  requirements (SAFE within 100 ms, back within 2 s or 5 s, a watchdog fed every 0.2 s,
+  memory per second over a soak, no State lost while the host keeps up with real time). They
+  get the ``realtime`` marker, and `make test` runs them in a phase of their own after the
+  parallel phase (``-m "not realtime"`` on 2 xdist workers), so nothing of the rest of the
+  suite runs beside them. In that phase the ones that start the 1 kHz host with its MuJoCo
+  team (``REALTIME_HOST``, about one core each) run one at a time, in one xdist group; the
+  light ones (``REALTIME_DEVICE``: device services at 100 Hz and the test's own host link,
+  a fifth of a core) run on the other worker beside them, at most one at a time: two cores
+  are never asked for more than about 1.2.
+- **Shared set-up stays shared.** The modules in ``WHOLE_MODULES`` run whole on one worker.
+- **Under CI nothing skips for a missing tool or privilege.** With ``CI=true`` in the
+  environment a skipped test fails the run and names what was missing, except the tests that
+  need a real Pi (``MAY_SKIP``, by name, for the reasons given there). Outside CI a skip still
+  prints its reason (``-ra``).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Generator
+
+import pytest
+
+#: node-id prefixes (a file, or a file::test) of the real-time tests that run the 1 kHz host
+#: and its MuJoCo team, and the bounds they hold: one at a time
+REALTIME_HOST: dict[str, str] = {
+    "hil_tests/test_teleop_hil.py": "SIGKILL → SAFE ≤ 100 ms; feedback back ≤ 2 s",
+    "hil_tests/test_network_faults.py::test_router": "data flows again ≤ 5 s",
+    "hil_tests/test_network_faults.py::test_fault_link_no_drop":
+        "SAFE ≤ 100 ms in the blackout, only there; ACTIVE ≤ 150 ms after it",
+    "hil_tests/test_soak.py": "memory per second, no State lost while the host keeps up",
+    "tests/bridge/test_recording_foxglove.py": "the haptic path's latency per stage",
+    "hil_tests/test_session_e2e.py": "the session's faults and its timing",
+    "hil_tests/test_session_faults.py":
+        "thimbles ACTIVE throughout a recorder stall; SAFE ≤ 150 ms after a hung loop",
+    "hil_tests/test_haptic_rendering.py": "rendering while the host keeps real time",
+}
+#: the light real-time tests (device services at 100 Hz, the test's host link)
+REALTIME_DEVICE: dict[str, str] = {
+    "hil_tests/test_device_service.py::test_safe_within_100ms":
+        "SAFE ≤ 100 ms on the device clock",
+    "hil_tests/test_device_service.py::test_state_at_configured_rate": "the State rate",
+    "hil_tests/test_device_service.py::test_bad_commands_rejected":
+        "a duplicate and a stale command sent while good ones flow (DROP: none may be lost)",
+    "hil_tests/test_multi_thimble.py::test_one_process_serves":
+        "the State period, and ACTIVE all along (a 50 ms watchdog)",
+    "hil_tests/test_one_frame_attacks.py": "every State ACTIVE all along (a 50 ms watchdog)",
+    "tests/firmware/test_sdnotify.py::test_pi_thimble_run_notifies_systemd":
+        "a watchdog ping every 0.2 s",
+}
+
+#: modules whose tests share an expensive module-scoped fixture (a venv, a recorded session,
+#: an sshd, a fork server, keys) or a machine-wide resource (the deploy's staging folders in
+#: /tmp): each runs whole on one xdist worker (``--dist loadgroup``), its fixture made once
+WHOLE_MODULES = (
+    "tests/firmware/test_wheel.py",
+    "tests/cli/test_cli_errors.py",
+    "tests/test_architecture.py",
+    "hil_tests/test_deploy_ssh.py",
+    "hil_tests/test_security.py",
+)
+
+#: the only tests that may skip under CI=true: they need a real Pi (THIMBLE_HIL=pi, or the
+#: buses of one), by node-id prefix, with the reason their skip gives
+MAY_SKIP: dict[str, str] = {
+    "hil_tests/test_network_faults.py::test_router_killed_and_restarted":
+        "THIMBLE_HIL=pi",  # the Pi's own config would have to connect to the test's router
+    "hil_tests/test_teleop_hil.py::test_device_killed_host_keeps_grasp":
+        "THIMBLE_HIL=pi",  # the index thimble is not emulated
+    "tests/firmware/test_buses.py::test_spidev_without_a_device_node": "this machine has SPI",
+    "tests/firmware/test_buses.py::test_smbus2_without_a_device_node": "this machine has I2C",
+    "tests/firmware/test_buses.py::test_lgpio_without_a_device_node": "this machine has GPIO",
+}
+
+CI = os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers", "realtime: holds a real-time bound; `make test` runs it alone (conftest.py)")
+
+
+def _matches(nodeid: str, prefix: str) -> bool:
+    return nodeid == prefix or nodeid.startswith(prefix + "::") or (
+        "::" in prefix and nodeid.startswith(prefix))
+
+
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` selects by marker
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if any(_matches(item.nodeid, p) for p in REALTIME_HOST):
+            item.add_marker(pytest.mark.realtime)
+            item.add_marker(pytest.mark.xdist_group(name="realtime-host"))
+        elif any(_matches(item.nodeid, p) for p in REALTIME_DEVICE):
+            item.add_marker(pytest.mark.realtime)
+            item.add_marker(pytest.mark.xdist_group(name="realtime-device"))
+        module = item.nodeid.split("::")[0]
+        if module in WHOLE_MODULES:
+            item.add_marker(pytest.mark.xdist_group(name=module))
+
+
+def skip_allowed(nodeid: str, reason: str) -> bool:
+    """Whether a skip with ``reason`` is one of the real-Pi skips of ``MAY_SKIP``."""
+    return any(_matches(nodeid, p) and why in reason for p, why in MAY_SKIP.items())
+
+
+def _skip_reason(rep: pytest.TestReport | pytest.CollectReport) -> str:
+    lr = rep.longrepr
+    if isinstance(lr, tuple) and len(lr) == 3:
+        return str(lr[2])
+    return str(lr)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]
+                              ) -> Generator[None, pytest.TestReport, pytest.TestReport]:
+    rep = yield
+    if CI and rep.skipped and not hasattr(rep, "wasxfail"):
+        reason = _skip_reason(rep)
+        if not skip_allowed(item.nodeid, reason):
+            rep.outcome = "failed"
+            rep.longrepr = (f"skipped under CI=true: {reason}\n(a test may skip under CI only "
+                            "when it needs a real Pi, conftest.py MAY_SKIP; `make test` as root "
+                            "installs every tool the suite needs)")
+    return rep
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_make_collect_report(collector: pytest.Collector
+                               ) -> Generator[None, pytest.CollectReport, pytest.CollectReport]:
+    rep = yield
+    if CI and rep.skipped:
+        reason = _skip_reason(rep)
+        rep.outcome = "failed"
+        rep.longrepr = f"{collector.nodeid} skipped whole under CI=true: {reason}"
+    return rep
