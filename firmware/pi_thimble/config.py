@@ -180,6 +180,9 @@ class EmulatorConfig:
     seed: int = 0  #: random seed of the physics (FSR spread, noise, the finger drawn)
     faults_file: str = ""  #: JSON file polled for fault switches ("" = none)
     status_file: str = ""  #: JSON file the emulator writes its physics state to ("" = none)
+    #: CSV file of the emulated finger's true force per State ("" = none; ``{id}`` is the
+    #: device id). Ground truth for tests and reports: the device never reads it.
+    truth_file: str = ""
     faults: FaultSwitches = field(default_factory=FaultSwitches)  #: switches at start
     # The emulated finger and FSR part (pi_thimble.emulator.physics.FINGER_RANGES): each
     # field set to DRAWN (-1) is drawn from its documented range by the seed.
@@ -542,12 +545,40 @@ def parse_faults(data: Mapping[str, Any], path: str = "faults") -> FaultSwitches
     return _faults(_Table(data, path))
 
 
-def _emulator(t: _Table) -> EmulatorConfig:
+#: the truth file of an emulated thimble whose config file does not name one: beside the
+#: config file (a config built in memory writes none)
+DEFAULT_TRUTH_FILE = "thimble-{id}.truth.csv"
+
+
+def _truth_file(t: _Table, base_dir: Path | None) -> str:
+    """``truth_file``: "" (none) or a path, ``{id}`` standing for the device id; relative paths
+    resolve against the config file's folder."""
+    raw = t.string("truth_file", DEFAULT_TRUTH_FILE if base_dir is not None else "")
+    if not raw:
+        return ""
+    if raw.replace("{id}", "").count("{") or raw.replace("{id}", "").count("}"):
+        raise ConfigError(t.name("truth_file"), raw, 'a path; "{id}" is the only placeholder '
+                          '(the device id), "" for none')
+    p = Path(os.path.expandvars(raw)).expanduser()
+    if not p.is_absolute() and base_dir is not None:
+        p = base_dir / p
+    return str(p)
+
+
+def truth_path(cfg: Config) -> Path | None:
+    """The emulated thimble's truth file (``hardware.emulator.truth_file`` with ``{id}``
+    replaced by the device id), None for none."""
+    tf = cfg.hardware.emulator.truth_file
+    return Path(tf.replace("{id}", str(cfg.device.id))) if tf else None
+
+
+def _emulator(t: _Table, base_dir: Path | None = None) -> EmulatorConfig:
     d = EmulatorConfig()
     out = EmulatorConfig(
         seed=t.integer("seed", d.seed, 0, 2**32 - 1),
         faults_file=t.string("faults_file", d.faults_file),
         status_file=t.string("status_file", d.status_file),
+        truth_file=_truth_file(t, base_dir),
         faults=_faults(t.sub("faults")),
         finger_stiffness_n_m=_drawn(t, "finger_stiffness_n_m", 50.0, 10_000.0, "N/m"),
         finger_damping_n_s_m=_drawn(t, "finger_damping_n_s_m", 0.0, 50.0, "N s/m"),
@@ -573,12 +604,12 @@ def _drawn(t: _Table, key: str, lo: float, hi: float, unit: str = "") -> float:
     return float(v)
 
 
-def _hardware(t: _Table) -> HardwareConfig:
+def _hardware(t: _Table, base_dir: Path | None = None) -> HardwareConfig:
     out = HardwareConfig(
         backend=t.choice("backend", HardwareConfig.backend, ("pi", "emulated")),
         adc=_adc(t.sub("adc")),
         servos=_servos(t.sub("servos")),
-        emulator=_emulator(t.sub("emulator")),
+        emulator=_emulator(t.sub("emulator"), base_dir),
     )
     t.finish()
     return out
@@ -660,7 +691,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: Path | None = None,
     rates = _rates(top.sub("rates"))
     safety = _safety(top.sub("safety"), rates.loop_hz)
     links = _links(top.raw("links", None), base_dir)
-    hardware = _hardware(top.sub("hardware"))
+    hardware = _hardware(top.sub("hardware"), base_dir)
     geometry = _geometry(top.sub("geometry"))
     limits = _limits(top.sub("limits"))
     fsr = _fsr(top.sub("fsr"), rates.loop_hz)

@@ -45,6 +45,7 @@ from pi_thimble.acceptance import Accepted, AcceptState
 from pi_thimble.config import Config
 from pi_thimble.errors import BusError, DriverError
 from pi_thimble.force_loop import ForceLoop
+from pi_thimble.force_observer import ForceObserver
 from pi_thimble.fsr import (
     ForceEstimator,
     ForceReading,
@@ -169,6 +170,11 @@ class DeviceService:
         #: FORCE mode: the regulator on the FSR (pi_thimble.force_loop)
         self.force_loop = ForceLoop()
         self._force_paused = False
+        #: the force estimate: the FSR corrected for its creep and hysteresis by the
+        #: platform's displacement (pi_thimble.force_observer)
+        self.observer = ForceObserver()
+        #: the servo chip's pulse step [µs]: the three channels are rounded to it jointly
+        self._pulse_step = hardware.pulse_step_us
         self._applied = kinematics.Pose(*SAFE_POSE)
         self._t_drive = clock()
         self._pulses: tuple[float, float, float] = self._pulses_for(self._applied)[0]
@@ -177,7 +183,8 @@ class DeviceService:
         self._saturated = False
         self._servo_ok = True
         # what is measured
-        self._force = 0.0
+        self._force = 0.0  #: the force estimate [N] (State.force, FORCE mode, safety)
+        self._fsr_force = 0.0  #: the FSR's own filtered reading [N] (safety)
         self._adc_raw = 0
         self._feedback_stale = True
         self._open_since: float | None = None
@@ -342,10 +349,12 @@ class DeviceService:
         dt = self.period if self._t_last_read is None else now - self._t_last_read
         self._t_last_read = now
         r = self._estimate(volts, dt)
-        f = r.force_n
+        f_fsr = r.force_n
+        f = self.observer.update(dt, f_fsr, self._applied.d, self.force_loop.k_hat)
         status = int(r.status)  # plain int bit tests (IntFlag's & builds a new flag each time)
         self._feedback_stale = not math.isfinite(f) or bool(status & _FSR_INVALID)
         self._force = f if math.isfinite(f) else 0.0
+        self._fsr_force = f_fsr if math.isfinite(f_fsr) else 0.0
         if self.safety.mode == Mode.FAULT:
             return
         if status & _FSR_OPEN and self._applied.d >= self._open_d:
@@ -358,7 +367,8 @@ class DeviceService:
                 return
         else:
             self._open_since = None
-        self.safety.force(now, f if math.isfinite(f) else math.inf)
+        # the cap holds on the estimate and on the FSR's own reading, whichever is higher
+        self.safety.force(now, max(f, f_fsr) if math.isfinite(f) else math.inf)
 
     def _estimate(self, volts: list[float], dt: float) -> ForceReading:
         """Oversampled median → force (fsr.force_from_volts) → low-pass (fsr.lowpass_step).
@@ -398,6 +408,7 @@ class DeviceService:
         self._servo_ok = True
         self._open_since = None
         self.estimator.reset()
+        self.observer.reset()
         self._t_last_read = None
         self.safety.hardware_ok(now)
 
@@ -477,7 +488,7 @@ class DeviceService:
         lim = self.limits
         d_prev = loop.d
         force = math.nan if self._feedback_stale else self._force
-        d = loop.step(self.period, force, cmd.force_target, lim.d_max_m, lim.force_cap_n)
+        d = loop.step(self.period, force, cmd.force_target, lim.d_max_m, self._loop_cap())
         if d > d_prev and self._pulses_for(kinematics.Pose(self._target.alpha,
                                                            self._target.beta, d))[1]:
             loop.hold(d_prev)  # beyond the servos' travel at this tilt: no wind-up
@@ -488,6 +499,11 @@ class DeviceService:
             return
         self._target = kinematics.Pose(lr.alpha, lr.beta, lr.d)  # type: ignore[arg-type]
         self.safety.command(self._cmd_rx, self._target, ttl=cmd.ttl)
+
+    def _loop_cap(self) -> float:
+        """The cap the force loop regulates under [N, estimate]: the FSR reads the estimate
+        times the observer's gain, and its own reading stays under the cap too."""
+        return self.limits.force_cap_n / max(1.0, self.observer.gain)
 
     # ------------------------------------------------------------------ safety and drive
 
@@ -540,7 +556,8 @@ class DeviceService:
         ik_pulses, in_range = kinematics.pulses_for_pose(self.cfg.geometry, pose.alpha,
                                                          pose.beta, pose.d)
         pr = limits.limit_pulses(ik_pulses, lim.pulse_min_us, lim.pulse_max_us)
-        p = pr.pulses_us
+        p = limits.round_pulses_jointly(pr.pulses_us, self._pulse_step, lim.pulse_min_us,
+                                        lim.pulse_max_us)
         return (p[0], p[1], p[2]), pr.saturated or not in_range
 
     def _write(self, pulses: Sequence[float], now: float, force: bool = False) -> None:
@@ -578,8 +595,8 @@ class DeviceService:
             mode=self._out.mode, reason=self._out.reason, rejected=self.rejected_totals(),
             watchdog_trips=self.safety.watchdog_trips, overruns=self._overruns,
             flags=self._flags(), force_target=self._force_target(),
-            force_max=min(self.force_loop.force_max(self.limits.d_max_m,
-                                                    self.limits.force_cap_n), 50.0),
+            force_max=min(self.force_loop.force_max(self.limits.d_max_m, self._loop_cap()),
+                          50.0),
         )
 
     def _force_target(self) -> float:
@@ -592,6 +609,7 @@ class DeviceService:
     def _publish(self, now: float) -> None:
         st = self.state(now)
         self._seq = (self._seq + 1) & 0xFFFF_FFFF
+        self.hw.state_published(st.seq, now)  # the emulator's ground truth (never read here)
         for link in self.links:
             try:
                 link.send(st)

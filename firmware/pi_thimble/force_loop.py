@@ -19,7 +19,10 @@ servos (50 Hz frames, speed limit), the platform and the FSR's low-pass. The loo
   platform says nothing about k); k̂
   is kept in [k_min, k_max] and starts at ``k_init_n_m``, the stiff end of the range, so that a
   finger not yet measured makes the loop slower, never unstable.
-- **Approach:** without contact (F < ``contact_n``) while a force is asked, the platform moves
+- **Contact** begins when the force reaches ``contact_n`` and ends when it falls below
+  ``release_n`` (the FSR near its break force): a first touch that dips just under
+  ``contact_n`` is still the finger, not a reason to back off to a shallow approach limit.
+- **Approach:** without contact while a force is asked, the platform moves
   toward the finger at ``approach_speed_m_s``, no farther than the estimated gap +
   max(``touch_margin_m``, 2 ``contact_n`` / k̂) (or ``search_d_m`` before any contact);
   asked for nothing, it waits at the estimated gap − ``touch_margin_m`` (0 before any contact).
@@ -62,6 +65,7 @@ class ForceLoopParams:
     k_min_n_m: float = 100.0  #: estimate bounds [N/m]
     k_max_n_m: float = 5000.0
     contact_n: float = 0.3  #: measured force that counts as contact [N] (> FSR break force)
+    release_n: float = 0.25  #: … and below which it ends [N] (the FSR near its break force)
     approach_speed_m_s: float = 0.02  #: platform speed toward a finger not touched [m/s]
     search_d_m: float = 0.0025  #: farthest travel without contact before any contact [m]
     touch_margin_m: float = 0.0005  #: approach limit beyond the estimated gap [m] (at least
@@ -165,7 +169,7 @@ class ForceLoop:
             return self.d  # nothing sensible to do with this sample: hold
         f_set = min(max(set_point_n, 0.0), p.cap_ratio * force_cap)
         self.set_point = f_set
-        contact = force_n >= p.contact_n
+        contact = force_n >= (p.release_n if self.contact else p.contact_n)
         d0 = self.d
         step_max = p.d_rate_max_m_s * dt
         hist = self._d_hist

@@ -64,6 +64,11 @@ class Hardware:
             out.append(counts * scale)
         return counts
 
+    @property
+    def pulse_step_us(self) -> float:
+        """The step the servo chip sends pulse widths in [µs] (0: any width)."""
+        return self.servos.resolution_us
+
     def write_pulses(self, pulses_us: Sequence[float]) -> None:
         """Send three (already limited) pulse widths [µs]; BusError when the bus fails."""
         self.servos.set_pulses_us(pulses_us)
@@ -88,6 +93,12 @@ class Hardware:
         """Housekeeping at low rate: the emulator reads its fault switches; nothing on a Pi."""
         if self.emulator is not None:
             self.emulator.poll(now)
+
+    def state_published(self, seq: int, t_device: float) -> None:
+        """The device published the State ``seq`` at ``t_device`` [s]: the emulator writes its
+        ground truth for it (its truth file); nothing on a Pi."""
+        if self.emulator is not None:
+            self.emulator.record_state(seq, t_device)
 
     def release(self) -> None:
         """Stop the servo pulses (servos unpowered: no force on the finger)."""

@@ -278,6 +278,31 @@ def limit_pulses(
     return PulseResult(tuple(out), bool(reasons), tuple(reasons))
 
 
+def round_pulses_jointly(pulses: tuple[float, ...], step_us: float, pulse_min: float,
+                         pulse_max: float) -> tuple[float, ...]:
+    """Round pulses [µs] (already within [pulse_min, pulse_max]) to the output's step, all
+    together: each to a neighbouring multiple of ``step_us``, the sum to the nearest one.
+
+    A servo chip sends the nearest multiple of its step (a PCA9685 count is 4.88 µs at 50 Hz,
+    about 0.085 mm of platform travel). Rounded one by one, the three channels of a level
+    platform step together; rounded jointly, the channels with the largest remainders go up
+    first, so the platform's height moves in a third of a step and each channel stays within
+    one step of its width. Every change is a whole step, larger than a hobby servo's deadband
+    (about 3 µs), so the servos take it. A step ≤ 0 (any width) returns the pulses unchanged;
+    no result leaves [pulse_min, pulse_max].
+    """
+    if not step_us > 0.0:
+        return pulses
+    xs = [p / step_us for p in pulses]
+    counts = [math.floor(x) for x in xs]
+    up = int(math.floor(sum(xs) + 0.5)) - sum(counts)
+    if up > 0:
+        for i in sorted(range(len(xs)), key=lambda j: counts[j] - xs[j])[:up]:
+            counts[i] += 1
+    lo, hi = math.ceil(pulse_min / step_us - 1e-9), math.floor(pulse_max / step_us + 1e-9)
+    return tuple(min(max(c, lo), hi) * step_us for c in counts)
+
+
 def force_cap_exceeded(force: float, cap: float) -> bool:
     """True when the measured force [N] is above cap [N]; a non-finite force counts as exceeded
     (an unreadable force must not keep the platform pressing)."""

@@ -137,6 +137,7 @@ def _open_emulated_chips(rig: Rig, clock: Callable[[], float],
         emus.append(EmulatedThimble(c, seed=c.hardware.emulator.seed,
                                     faults=c.hardware.emulator.faults, clock=clock,
                                     shared=shared))
+        closers.append(emus[-1].close)  # its truth file (the chips are the rig's)
     return shared, Buses(spi=shared.spi, adc_i2c=shared.i2c, servo_i2c=shared.i2c,
                          stream=shared.stream, pwm=shared.pwm)
 

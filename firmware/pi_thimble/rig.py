@@ -144,7 +144,7 @@ def _check_rig(cfgs: list[Config]) -> None:
     """Cross-thimble rules (ids, names, files, channels, links)."""
     seen: dict[str, dict[Any, int]] = {"device.id": {}, "device.name": {},
                                        "calibration_path": {}, "hardware.adc.channel": {},
-                                       "servo": {}}
+                                       "servo": {}, "truth_file": {}}
     drv = cfgs[0].hardware.servos.driver
     servo_field = "hardware.servos.gpios" if drv == "lgpio" else "hardware.servos.channels"
 
@@ -163,6 +163,10 @@ def _check_rig(cfgs: list[Config]) -> None:
               str(c.calibration_path))
         claim("hardware.adc.channel", i, c.hardware.adc.channel, "hardware.adc.channel",
               c.hardware.adc.channel)
+        truth = config_mod.truth_path(c)
+        if truth is not None:
+            claim("truth_file", i, str(truth), "hardware.emulator.truth_file",
+                  c.hardware.emulator.truth_file)
         chans = c.hardware.servos.gpios if drv == "lgpio" else c.hardware.servos.channels
         for ch in chans:
             claim("servo", i, ch, servo_field, list(chans))

@@ -51,12 +51,18 @@ def test_step_0_to_2n_settles_without_overshoot_or_oscillation(stiffness, gap) -
 
 def test_set_point_above_the_cap_is_regulated_at_the_cap_ratio_never_safe() -> None:
     cfg = rig_config(finger_stiffness_n_m=1000.0, contact_gap_m=0.0005, finger_motion_m=0.0)
-    tr, _ = run_force(cfg, lambda t: 10.0, 3.0)
+    fsr: list[float] = []
+    tr, dev = run_force(cfg, lambda t: 10.0, 3.0,
+                        during=lambda t, d, e: fsr.append(d._fsr_force))
     cap = cfg.limits.force_cap_n * ForceLoopParams().cap_ratio
     assert set(tr.mode) == {Mode.ACTIVE}
-    assert tr.force_target[-1] == pytest.approx(cap)
-    assert max(tr.force) < cfg.limits.force_cap_n
-    assert statistics.mean(tr.force[-50:]) == pytest.approx(cap, abs=0.05)
+    # the set point is clipped so that neither the estimate nor the FSR's own reading (the
+    # estimate times the observer's gain) passes cap_ratio × cap
+    gain = dev.observer.gain
+    assert tr.force_target[-1] == pytest.approx(cap / max(1.0, gain))
+    assert max(tr.force) < cfg.limits.force_cap_n and max(fsr) < cfg.limits.force_cap_n
+    assert statistics.mean(tr.force[-50:]) == pytest.approx(tr.force_target[-1], abs=0.05)
+    assert statistics.mean(fsr[-50:]) == pytest.approx(cap, abs=0.06)
 
 
 def test_travel_limit_saturates_without_windup() -> None:

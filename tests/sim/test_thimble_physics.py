@@ -8,6 +8,7 @@ import pytest
 from pi_thimble.calibration import CalibrationSession
 from pi_thimble.emulator.physics import (
     FingerParams,
+    FsrParams,
     ServoModel,
     ServoParams,
     ThimblePhysics,
@@ -131,18 +132,36 @@ def test_break_force_and_open_ish_below():
 
 
 def test_hysteresis_unloading_reads_high():
-    ph = ThimblePhysics(seed=3)
-    for f in np.linspace(0.0, 3.0, 31):
-        ph.set_known_force(float(f))
-    ph.set_known_force(1.5)  # coming down from 3 N
-    ph.set_known_force(1.5)
+    # loaded and unloaded through the platform (a calibration weight is a placement of its
+    # own: a fresh press each); no creep, so the ratio is the hysteresis and the two presses'
+    # repeatability
+    ph = ThimblePhysics(seed=3, fsr_params=FsrParams(drift_per_decade=0.0))
+    gap = FingerParams().contact_gap_m
+    for d in np.linspace(0.0, gap + 0.006, 31):  # up to 3 N on the 500 N/m pad
+        settle(ph, (0.0, 0.0, float(d)), seconds=0.05)
+    settle(ph, (0.0, 0.0, gap + 0.003))  # coming down to 1.5 N
+    assert ph.force_n == pytest.approx(1.5, rel=1e-3)
     r_down = ph.fsr_resistance()
-    ph.set_known_force(0.0)
-    for f in np.linspace(0.0, 1.5, 16):
-        ph.set_known_force(float(f))
+    settle(ph, (0.0, 0.0, 0.0))  # released: the next press is a fresh one
+    for d in np.linspace(0.0, gap + 0.003, 16):
+        settle(ph, (0.0, 0.0, float(d)), seconds=0.05)
     r_up = ph.fsr_resistance()
     ratio = r_up / r_down  # conductance ratio unloading/loading, press factors aside
     assert 1.05 < ratio < 1.15
+
+
+def test_each_calibration_weight_is_a_fresh_press():
+    ph = ThimblePhysics(seed=3)
+    ph.set_known_force(1.0)
+    g1 = 1.0 / ph.fsr_resistance()
+    ph.set_known_force(1.0)  # the same weight still resting: the same press
+    assert 1.0 / ph.fsr_resistance() == g1
+    draws = set()
+    for f in (0.5, 1.0, 2.0, 3.0, 5.0):  # as `pi-thimble calibrate` places them
+        ph.set_known_force(f)
+        draws.add(round(1.0 / ph.fsr_resistance() * ph.true_params.k_ohm / f**ph.true_params.m,
+                        9))
+    assert len(draws) == 5  # each placement has its own repeatability draw
 
 
 def test_creep_under_held_load():

@@ -38,6 +38,12 @@ class ServoOutput(ABC):
     chip: ClassVar[str]
     n_channels: ClassVar[int] = 3
 
+    @property
+    def resolution_us(self) -> float:
+        """The step the chip encodes a pulse width in [µs]: a width is sent as the nearest
+        multiple (0: any width)."""
+        return 0.0
+
     @abstractmethod
     def set_pulses_us(self, pulses: Sequence[float]) -> None:
         """Send three pulse widths [µs] (one per channel, in the driver's channel order);
@@ -239,6 +245,11 @@ class PCA9685(ServoOutput):
             b[2], b[3] = (0, LED_FULL) if off < 0 else (off & 0xFF, off >> 8)
             self._write(PCA9685_LED0 + 4 * ch, b)
 
+    @property
+    def resolution_us(self) -> float:
+        """One count of the 12-bit PWM: 4.88 µs at 50 Hz."""
+        return 1.0 / self._counts_per_us
+
     def set_pulses_us(self, pulses: Sequence[float]) -> None:
         _check_frame(self.chip, pulses, 3, self._max_us)
         k = self._counts_per_us
@@ -265,7 +276,7 @@ class PCA9685(ServoOutput):
         prescale, = self._read(PCA9685_PRE_SCALE, 1)
         return {"chip": self.chip, "bus": repr(self._i2c), "address": f"{self.address:#04x}",
                 "channels": list(self.channels), "prescale": prescale,
-                "freq_hz": round(self.freq_hz, 3), "resolution_us": 1.0 / self._counts_per_us,
+                "freq_hz": round(self.freq_hz, 3), "resolution_us": self.resolution_us,
                 "mode1": f"{mode1:#04x}"}
 
 
@@ -305,6 +316,11 @@ class Maestro(ServoOutput):
     """
 
     chip = "Maestro"
+
+    @property
+    def resolution_us(self) -> float:
+        """Targets are quarter-microseconds."""
+        return 0.25
 
     def __init__(self, stream: ByteStream, channels: Sequence[int] = (0, 1, 2),
                  check_every: int = 100) -> None:
@@ -389,7 +405,7 @@ class Maestro(ServoOutput):
     def describe(self) -> dict[str, Any]:
         bits = self.get_errors()
         return {"chip": self.chip, "stream": self._name, "channels": list(self.channels),
-                "resolution_us": 0.25, "errors": maestro_errors(bits),
+                "resolution_us": self.resolution_us, "errors": maestro_errors(bits),
                 "positions_us": list(self.get_positions_us())}
 
 
@@ -408,6 +424,11 @@ class LgpioServo(ServoOutput):
     """
 
     chip = "lgpio"
+
+    @property
+    def resolution_us(self) -> float:
+        """lgpio takes whole microseconds."""
+        return 1.0
 
     def __init__(self, pwm: GpioPwm, gpios: Sequence[int] = (12, 13, 18),
                  freq_hz: float = 50.0) -> None:
@@ -442,6 +463,6 @@ class LgpioServo(ServoOutput):
 
     def describe(self) -> dict[str, Any]:
         return {"chip": self.chip, "pwm": repr(self._pwm), "gpios": list(self.gpios),
-                "freq_hz": self.freq_hz, "resolution_us": 1.0}
+                "freq_hz": self.freq_hz, "resolution_us": self.resolution_us}
 
 

@@ -16,7 +16,9 @@ set at start from the config (``[hardware.emulator.faults]``) or the environment
 JSON file ``hardware.emulator.faults_file`` (the whole set of switches; missing keys are off),
 which :meth:`EmulatedThimble.poll` re-reads when it changes — so a test can flip faults on a
 running service in another process. ``status_file``, when set, receives the physics' status
-(pose, true force, faults) as JSON at each poll.
+(pose, true force, faults) as JSON at each poll. The truth file (``truth_file``,
+:mod:`pi_thimble.emulator.truth`) gets one row of the finger's true force per published State
+(:meth:`EmulatedThimble.record_state`): ground truth for tests and reports, never read back.
 """
 
 from __future__ import annotations
@@ -30,8 +32,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pi_thimble.config import Config, FaultSwitches, parse_faults
+from pi_thimble.config import Config, FaultSwitches, parse_faults, truth_path
 from pi_thimble.emulator.physics import FsrParams, ThimblePhysics, draw_finger
+from pi_thimble.emulator.truth import TruthRow, TruthWriter
 from pi_thimble.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -155,6 +158,35 @@ class EmulatedThimble:
         self.status_file = Path(em.status_file) if em.status_file else None
         self._faults_mtime: tuple[int, int] | None = None
         self._closed = False
+        truth = truth_path(cfg)
+        self.truth: TruthWriter | None = None if truth is None else TruthWriter(
+            truth, self._truth_meta())
+
+    def _truth_meta(self) -> dict[str, object]:
+        """The truth file's header: the emulated part (what the device never sees)."""
+        ph, fg = self.physics, self.physics.finger
+        tr = ph.true_params
+        return {"device_id": self.cfg.device.id, "seed": self.cfg.hardware.emulator.seed,
+                "finger_stiffness_n_m": f"{fg.stiffness_n_m:.6g}",
+                "finger_damping_n_s_m": f"{fg.damping_n_s_m:.6g}",
+                "contact_gap_m": f"{fg.contact_gap_m:.6g}",
+                "finger_motion_m": f"{fg.motion_m:.6g}",
+                "finger_motion_hz": f"{fg.motion_hz:.6g}",
+                "fsr_k_ohm": f"{tr.k_ohm:.6g}", "fsr_m": f"{tr.m:.6g}",
+                "fsr_drift_per_decade": f"{ph.fsr_params.drift_per_decade:.6g}",
+                "fsr_hysteresis": f"{ph.fsr_params.hysteresis:.6g}"}
+
+    def record_state(self, seq: int, t_device: float) -> None:
+        """The device published the State ``seq`` at ``t_device`` [s]: one truth row (the
+        physics as of this period's FSR read; nothing is stepped here)."""
+        if self.truth is None:
+            return
+        c0 = time.thread_time()
+        ph = self.physics
+        ind = ph.indent_m
+        self.truth.write(TruthRow(seq, t_device, ph.t, ph.force_n, ph.fsr_reading_n(),
+                                  ph.pose.d, ind, ph.force_n > 0.0 or ind > 0.0))
+        self.physics_cpu_s += time.thread_time() - c0
 
     # ------------------------------------------------------------------ wiring
 
@@ -256,6 +288,8 @@ class EmulatedThimble:
             self._faults_mtime = mtime
         if self.status_file is not None:
             self.write_status(now)
+        if self.truth is not None:
+            self.truth.flush()
 
     def _load_faults(self) -> None:
         assert self.faults_file is not None
@@ -292,6 +326,8 @@ class EmulatedThimble:
         if self._closed:
             return
         self._closed = True
+        if self.truth is not None:
+            self.truth.close()
         if self._shared is not None:  # one-Pi rig: the rig closes its chips
             return
         if self.stream is not None:

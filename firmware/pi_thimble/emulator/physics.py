@@ -375,6 +375,9 @@ class ThimblePhysics:
         self._prev_force_n = 0.0
         self._prev_delta: float | None = None
         self._t_prev_delta = 0.0
+        #: the pad's indentation δ = d + x_f − gap at the last step [m] (≤ 0: no contact;
+        #: NaN without a finger: removed, or a calibration weight on the FSR)
+        self.indent_m = 0.0
 
     # -- configuration --------------------------------------------------------------------
 
@@ -383,8 +386,14 @@ class ThimblePhysics:
         return self._truth
 
     def set_known_force(self, force_n: float | None) -> None:
-        """Calibration rig: a known weight [N] rests on the FSR (None: back to the finger)."""
-        self._known_force_n = None if force_n is None else max(0.0, float(force_n))
+        """Calibration rig: a known weight [N] rests on the FSR (None: back to the finger).
+
+        Another weight is another placement: the one before is lifted off, so the FSR starts
+        a fresh press (its own repeatability draw, the loading branch, no creep yet)."""
+        new = None if force_n is None else max(0.0, float(force_n))
+        if new is not None and new != self._known_force_n:
+            self._prev_force_n = 0.0
+        self._known_force_n = new
         self._update_force()
 
     def set_fault(self, name: str, value: bool | int | float) -> None:
@@ -426,9 +435,11 @@ class ThimblePhysics:
     def _update_force(self) -> None:
         if self._known_force_n is not None:
             f = self._known_force_n
+            self.indent_m = math.nan
         elif self.faults.finger_removed:
             f = 0.0
             self._prev_delta = None
+            self.indent_m = math.nan
         else:
             f = self._finger_force()
         fp = self.fsr_params
@@ -463,6 +474,7 @@ class ThimblePhysics:
         delta = self.pose.d + self.finger_offset_m() - fg.contact_gap_m
         prev, t_prev = self._prev_delta, self._t_prev_delta
         self._prev_delta, self._t_prev_delta = delta, self.t
+        self.indent_m = delta
         if delta <= 0.0:
             return 0.0
         rate = 0.0
@@ -486,6 +498,16 @@ class ThimblePhysics:
         if noisy:
             g *= 1.0 + self.fsr_params.read_noise * float(self.rng.standard_normal())
         return 1.0 / max(g, 1e-12)
+
+    def fsr_reading_n(self) -> float:
+        """The force the FSR's conductance stands for now on the part's own loading-branch law
+        F = (k·G)^(1/m), noise-free [N]: what a perfect calibration reads (creep, hysteresis
+        and the press's repeatability included); 0 when it does not conduct."""
+        r = self.fsr_resistance()
+        tr = self._truth
+        if math.isinf(r) or self.force_n < tr.break_force_n:
+            return 0.0
+        return float((tr.k_ohm / r) ** (1.0 / tr.m))
 
     def adc_voltage(self) -> float:
         """One sample of the divider node [V], clipped to [0, V+]; draws fresh noise."""
