@@ -2,9 +2,10 @@
 
 The loop thread runs the periods. Every period (``rates.loop_hz`` on the monotonic clock,
 sleeping to absolute deadlines) it reads the oversampled FSR divider, filters the force
-(:mod:`pi_thimble.fsr`), updates the safety machine (:mod:`pi_thimble.safety`), drives the
-servos and publishes one State on every link. A command does not wait for the next period: the
-link's receive thread checks it (:mod:`pi_thimble.acceptance`), limits it
+(:mod:`pi_thimble.fsr`), corrects it for the FSR's creep and hysteresis
+(:mod:`pi_thimble.force_observer`), updates the safety machine (:mod:`pi_thimble.safety`),
+drives the servos and publishes one State on every link. A command does not wait for the
+next period: the link's receive thread checks it (:mod:`pi_thimble.acceptance`), limits it
 (:mod:`pi_thimble.limits`) and drives the servos at once, under the lock the loop holds for each
 period, so hardware access never overlaps. The loop also wakes exactly at the watchdog deadline
 and publishes a State at once whenever the mode changes.
@@ -167,7 +168,7 @@ class DeviceService:
         self._target: kinematics.Pose = kinematics.Pose(*SAFE_POSE)  # limited command pose
         self._cmd: Command | None = None
         self._cmd_rx = 0.0
-        #: FORCE mode: the regulator on the FSR (pi_thimble.force_loop)
+        #: FORCE mode: the regulator on the force estimate (pi_thimble.force_loop)
         self.force_loop = ForceLoop()
         self._force_paused = False
         #: the force estimate: the FSR corrected for its creep and hysteresis by the
@@ -556,12 +557,15 @@ class DeviceService:
         ik_pulses, in_range = kinematics.pulses_for_pose(self.cfg.geometry, pose.alpha,
                                                          pose.beta, pose.d)
         pr = limits.limit_pulses(ik_pulses, lim.pulse_min_us, lim.pulse_max_us)
-        p = limits.round_pulses_jointly(pr.pulses_us, self._pulse_step, lim.pulse_min_us,
-                                        lim.pulse_max_us)
+        p = pr.pulses_us
         return (p[0], p[1], p[2]), pr.saturated or not in_range
 
     def _write(self, pulses: Sequence[float], now: float, force: bool = False) -> None:
-        p = (pulses[0], pulses[1], pulses[2])
+        # what the chip sends: the widths rounded to its step, the three channels together
+        # (the State keeps reporting the widths asked)
+        lim = self.limits
+        p = limits.round_pulses_jointly((pulses[0], pulses[1], pulses[2]), self._pulse_step,
+                                        lim.pulse_min_us, lim.pulse_max_us)
         if not force and p == self._sent_pulses and now - self._t_sent < REFRESH_S:
             return
         self.hw.write_pulses(p)
@@ -609,12 +613,12 @@ class DeviceService:
     def _publish(self, now: float) -> None:
         st = self.state(now)
         self._seq = (self._seq + 1) & 0xFFFF_FFFF
-        self.hw.state_published(st.seq, now)  # the emulator's ground truth (never read here)
         for link in self.links:
             try:
                 link.send(st)
             except Exception as exc:  # a link problem must never stop the loop
                 log.warning("%s: could not send State: %s", link.describe(), exc)
+        self.hw.state_published(st.seq, now)  # the emulator's ground truth (never read here)
 
     # ------------------------------------------------------------------ shutdown
 

@@ -1,4 +1,5 @@
-"""The FORCE-mode regulator: the platform displacement d that makes the FSR read the set point.
+"""The FORCE-mode regulator: the platform displacement d that makes the force estimate (the FSR
+corrected for its creep and hysteresis, :mod:`pi_thimble.force_observer`) read the set point.
 
 Pure (time is passed in), one :meth:`ForceLoop.step` per device period. The plant is the
 finger pad, F ≈ k (d − g) beyond a contact gap g, with k and g unknown to the device (they
@@ -9,9 +10,9 @@ servos (50 Hz frames, speed limit), the platform and the FSR's low-pass. The loo
   With k̂ = k the open loop is ω_c/s (crossover ω_c = 2π·2.5 Hz ≈ 16 rad/s) behind a delay
   of about 30–40 ms (servo frame, FSR filter, loop period): phase margin ≈ 55°, a nearly
   first-order step response (time constant 1/ω_c ≈ 65 ms). Measured over the emulator
-  (tests/firmware/test_force_loop.py), a 0 → 2 N step settles to ±5 % in 0.16–0.42 s for
-  250–2000 N/m with at most 7 % overshoot. k̂ starts at the stiff end of the range, so a
-  finger not yet measured lowers the loop gain, never raises it.
+  (tests/firmware/test_force_loop.py), a 0 → 2 N step settles to ±5 % in 0.17–0.41 s for
+  250–2000 N/m with at most 2 % overshoot (4 % of the pad's true force). k̂ starts at the
+  stiff end of the range, so a finger not yet measured lowers the loop gain, never raises it.
 - **Stiffness and gap estimate:** an exponentially weighted least-squares line F = k (d − g)
   through the (d, F) samples in contact (memory ``estimate_tau_s``; d taken
   ``estimate_delay_s`` earlier: servo frame, servo travel and FSR filter delay the force behind
@@ -39,9 +40,10 @@ servos (50 Hz frames, speed limit), the platform and the FSR's low-pass. The loo
   regulated d once commands are fresh again (the platform returns at ``d_rate_max_m_s``,
   ≈ 0.15 s for 4.5 mm, then regulates); after a force-cap SAFE or a fault it starts again from the
   platform's pose (:meth:`ForceLoop.reset`).
-- **Limits and anti-windup:** the set point is clipped to ``cap_ratio`` × the force cap (the
-  safety machine's retract threshold is never the regulation target); d is clipped to
-  [0, d_limit]; at a clip, or when the device reports the pose unreachable (servo pulses
+- **Limits and anti-windup:** the set point is clipped to ``cap_ratio`` × the force cap it is
+  given (the safety machine's retract threshold is never the regulation target; the device
+  gives the cap over the FSR's gain, so the FSR's own reading stays under it too); d is
+  clipped to [0, d_limit]; at a clip, or when the device reports the pose unreachable (servo pulses
   saturated, :meth:`ForceLoop.hold`), the integrator keeps the last reachable d instead of
   winding up; |ḋ| ≤ ``d_rate_max_m_s``.
 - **What it can render:** :meth:`ForceLoop.force_max`, the State's ``force_max``: in contact

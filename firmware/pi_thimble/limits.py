@@ -278,9 +278,9 @@ def limit_pulses(
     return PulseResult(tuple(out), bool(reasons), tuple(reasons))
 
 
-def round_pulses_jointly(pulses: tuple[float, ...], step_us: float, pulse_min: float,
-                         pulse_max: float) -> tuple[float, ...]:
-    """Round pulses [µs] (already within [pulse_min, pulse_max]) to the output's step, all
+def round_pulses_jointly(pulses: tuple[float, float, float], step_us: float, pulse_min: float,
+                         pulse_max: float) -> tuple[float, float, float]:
+    """Round three pulses [µs] (already within [pulse_min, pulse_max]) to the output's step, all
     together: each to a neighbouring multiple of ``step_us``, the sum to the nearest one.
 
     A servo chip sends the nearest multiple of its step (a PCA9685 count is 4.88 µs at 50 Hz,
@@ -293,14 +293,15 @@ def round_pulses_jointly(pulses: tuple[float, ...], step_us: float, pulse_min: f
     """
     if not step_us > 0.0:
         return pulses
-    xs = [p / step_us for p in pulses]
+    xs = (pulses[0] / step_us, pulses[1] / step_us, pulses[2] / step_us)
     counts = [math.floor(x) for x in xs]
-    up = int(math.floor(sum(xs) + 0.5)) - sum(counts)
+    up = int(math.floor(xs[0] + xs[1] + xs[2] + 0.5)) - sum(counts)
     if up > 0:
-        for i in sorted(range(len(xs)), key=lambda j: counts[j] - xs[j])[:up]:
+        for i in sorted(range(3), key=lambda j: counts[j] - xs[j])[:up]:
             counts[i] += 1
     lo, hi = math.ceil(pulse_min / step_us - 1e-9), math.floor(pulse_max / step_us + 1e-9)
-    return tuple(min(max(c, lo), hi) * step_us for c in counts)
+    c0, c1, c2 = (min(max(c, lo), hi) for c in counts)
+    return c0 * step_us, c1 * step_us, c2 * step_us
 
 
 def force_cap_exceeded(force: float, cap: float) -> bool:

@@ -39,10 +39,12 @@ def test_step_0_to_2n_settles_without_overshoot_or_oscillation(stiffness, gap) -
     tr, dev = run_force(cfg, _step, 3.0)
     assert set(tr.mode) == {Mode.ACTIVE}  # never SAFE, never FAULT
     assert settling_time(smoothed(tr), 2.0, 0.5, 0.1) <= SETTLE_S * 1.5  # margin: busy CI
-    assert max(tr.force) <= 2.3 and max(tr.true_force) <= 2.4  # far below the 4 N cap
+    # documented: measured ≤ 2.04 N, true ≤ 2.08 N (the bounds keep a margin for the seeds)
+    assert max(tr.force) <= 2.2 and max(tr.true_force) <= 2.25  # far below the 4 N cap
     tail = [f for t, f in zip(tr.t, tr.force, strict=True) if t >= 2.0]
     assert statistics.mean(tail) == pytest.approx(2.0, abs=0.03)
-    assert statistics.pstdev(tail) <= 0.08  # no oscillation: servo deadband steps only
+    # no oscillation: one-third-count servo steps only (documented ≤ 0.009 N)
+    assert statistics.pstdev(tail) <= 0.03
     assert tr.force_target[-1] == pytest.approx(2.0)
     # the finger is learnt, not assumed
     assert dev.force_loop.k_hat == pytest.approx(stiffness, rel=0.3)
@@ -114,9 +116,10 @@ def test_moving_finger_is_regulated() -> None:
                      finger_motion_hz=0.5)
     tr, _ = run_force(cfg, lambda t: 2.0, 8.0)
     tail = [f - 2.0 for t, f in zip(tr.t, tr.force, strict=True) if t >= 2.0]
-    # open loop the finger's ±0.1 mm would be ±0.2 N (0.14 N rms) at 2000 N/m
+    # open loop the finger's ±0.1 mm would be ±0.2 N (0.14 N rms) at 2000 N/m; documented
+    # 0.027 N rms
     rms = math.sqrt(sum(e * e for e in tail) / len(tail))
-    assert rms <= 0.08
+    assert rms <= 0.05
     true_tail = [f for t, f in zip(tr.t, tr.true_force, strict=True) if t >= 2.0]
     assert statistics.mean(true_tail) == pytest.approx(2.0, rel=0.1)  # FSR spread: ±6 %
 

@@ -17,6 +17,7 @@ from pi_thimble.limits import (
     ramp_to_safe,
     rate_limit,
     rate_limit_pose,
+    round_pulses_jointly,
     safe_pose,
 )
 
@@ -187,3 +188,26 @@ def test_device_limits_validation(kw, field):
 def test_device_limits_wide_band_allowed():
     lim = DeviceLimits(pulse_min_us=500.0, pulse_max_us=2500.0)
     assert lim.pulse_max_us - lim.pulse_min_us == 2000.0
+
+
+PCA_STEP = 122 / 25.0  # one PCA9685 count at 50 Hz [µs]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(1000.0, 2000.0), min_size=3, max_size=3))
+def test_pulses_rounded_jointly_keep_their_sum_and_stay_within_a_step(ps: list[float]) -> None:
+    p = (ps[0], ps[1], ps[2])
+    out = round_pulses_jointly(p, PCA_STEP, 1000.0, 2000.0)
+    for q, r in zip(p, out, strict=True):
+        assert abs(q - r) < PCA_STEP + 1e-9 and 1000.0 <= r <= 2000.0
+        assert abs(r / PCA_STEP - round(r / PCA_STEP)) < 1e-9  # on the chip's grid
+    if all(1000.0 + PCA_STEP <= q <= 2000.0 - PCA_STEP for q in p):  # no bound in the way
+        assert abs(sum(out) - sum(p)) <= PCA_STEP / 2 + 1e-9
+
+
+def test_a_level_platform_moves_in_thirds_of_a_count() -> None:
+    base = 300 * PCA_STEP
+    sums = {round(sum(round_pulses_jointly((base + x,) * 3, PCA_STEP, 1000.0, 2000.0)), 6)
+            for x in np.linspace(0.0, PCA_STEP, 25)}
+    assert len(sums) == 4  # 0, 1, 2, 3 channels one count up: a third of a count each
+    assert round_pulses_jointly((1500.3, 1500.3, 1500.3), 0.0, 1000.0, 2000.0) == (1500.3,) * 3
