@@ -7,28 +7,24 @@ import math
 import numpy as np
 import pytest
 
-from host.bridge.operators.base import OperatorSample
-from host.bridge.operators.scripted import PhaseDurations, ScriptedOperator, ScriptedParams
 from host.controller import mappings
-from host.controller.session import (
-    Butterworth,
-    OperatorDropout,
+from host.controller.filters import Butterworth, butter_sos, first_order_hold, sos_step
+from host.controller.grasp import LoadCompensation
+from host.experiments.session_report import goal_check, metrics, pearson, series
+from host.operators.base import OperatorSample
+from host.operators.dropout import OperatorDropout
+from host.operators.scripted import PhaseDurations, ScriptedOperator, ScriptedParams
+from host.session.config import SessionConfig
+from host.session.loop import TeleopSession
+from host.session.steps import (
     OperatorWatch,
-    SessionConfig,
-    TeleopSession,
-    butter_sos,
     engage_update,
     finger_velocities,
-    first_order_hold,
-    load_filter_step,
     operator_status,
     pad_offset,
-    ramp_step,
-    sos_step,
     squeeze_forces,
     thimble_frames,
 )
-from host.controller.session_report import goal_check, metrics, pearson, series
 
 
 def _sample(t: float, tips, seq: int = 0, valid=None) -> OperatorSample:
@@ -183,14 +179,24 @@ def test_operator_dropout_holds_the_last_sample() -> None:
         OperatorDropout(op, 1.0, 1.0)
 
 
-def test_load_filter_and_ramp() -> None:
-    y = np.zeros(6)
+def test_load_compensation_tracks_unarmed_and_fades_in_and_out() -> None:
+    """The session's load feed-forward (track_unarmed): the estimate follows h_c^m before it
+    is armed, the feed-forward fades in over ramp_s once armed and out once disarmed."""
+    lc = LoadCompensation(20.0, 0.1, track_unarmed=True)
+    h = np.array([0.0, 0.0, -4.9, 0.0, 0.0, 0.0])
     for _ in range(1000):
-        y = load_filter_step(y, np.ones(6), 1e-3, 20.0)
-    assert np.allclose(y, 1.0, atol=1e-6)
-    assert ramp_step(0.0, 1.0, 0.3) == pytest.approx(0.3)
-    assert ramp_step(0.9, 1.0, 0.3) == 1.0
-    assert ramp_step(0.2, 0.0, 0.3) == 0.0
+        assert lc.step(h, 1e-3) is None  # not armed: nothing applied
+    assert np.allclose(lc.h, h, atol=1e-6)  # ... but the estimate is current
+    lc.arm()
+    ff = [lc.step(h, 1e-3) for _ in range(100)]
+    assert ff[0] is not None and ff[0][2] == pytest.approx(4.9 * 0.01, rel=1e-6)
+    assert ff[-1] is not None and ff[-1][2] == pytest.approx(4.9, rel=1e-6)  # 0.1 s: all in
+    lc.disarm()
+    out = [lc.step(h, 1e-3) for _ in range(100)]
+    assert out[-1] is None  # faded out after 0.1 s
+    plain = LoadCompensation(20.0, 0.1)  # experiments: identifies only while armed
+    plain.step(h, 1e-3)
+    assert not plain.h.any()
 
 
 def test_session_config_validation() -> None:
@@ -219,7 +225,7 @@ def test_pearson() -> None:
 
 def test_short_session_without_thimbles_records_and_freezes(tmp_path) -> None:
     """Approach, close (open loop: no thimbles), a frozen operator, over the real MuJoCo team."""
-    from host.bridge.recording import Recorder, read_recording
+    from host.recording.recorder import Recorder, read_recording
     from sim.team.mujoco_team import MujocoTeam
     from sim.team.scene import SceneConfig, build_scene
 
@@ -258,9 +264,9 @@ def test_replay_command_reproduces_the_report(tmp_path) -> None:
     """`thimble-host replay` on a session recording writes the figures and the same metrics."""
     import json
 
-    from host.bridge.recording import Recorder
-    from host.controller import session_report
-    from host.controller.cli import main
+    from host.cli.main import main
+    from host.experiments import session_report
+    from host.recording.recorder import Recorder
     from sim.team.mujoco_team import MujocoTeam
     from sim.team.scene import SceneConfig, build_scene
 
@@ -271,7 +277,7 @@ def test_replay_command_reproduces_the_report(tmp_path) -> None:
     with Recorder(path) as rec:
         TeleopSession(team, ScriptedOperator(params, threaded=False), {},
                       SessionConfig(realtime=False, duration_s=1.0), recorder=rec).run()
-    from host.bridge.recording import read_recording
+    from host.recording.recorder import read_recording
 
     live = session_report.metrics(session_report.series(read_recording(path)))
     out = tmp_path / "replay"
@@ -284,7 +290,7 @@ def test_replay_command_reproduces_the_report(tmp_path) -> None:
     assert main(["replay", str(tmp_path / "missing.mcap")]) == 2  # usage: no such file
 
     # the recorded operator drives a new session (ReplayOperator, stepped on session time)
-    from host.bridge.replay import ReplayOperator
+    from host.operators.replay import ReplayOperator
 
     team2 = MujocoTeam(build_scene(SceneConfig(n_robots=2, table_size=(0.6, 0.6))))
     summary = TeleopSession(team2, ReplayOperator(path), {},
@@ -298,7 +304,7 @@ def test_thimble_service_helpers(tmp_path) -> None:
 
     from pi_thimble import config
 
-    from host.controller.thimble_services import (
+    from host.session.thimble_services import (
         ThimbleServices,
         ThimbleSpec,
         free_port,
@@ -323,7 +329,7 @@ def test_thimble_service_helpers(tmp_path) -> None:
 
 
 def test_pacing_makes_up_jitter_and_not_stalls() -> None:
-    from host.controller.session_steps import pace
+    from host.session.steps import pace
 
     assert pace(-0.004, 0.01) == (0.004, 0.0)  # ahead: sleep
     assert pace(0.006, 0.01) == (0.0, 0.0)  # jitter: the next periods make it up
@@ -333,7 +339,7 @@ def test_pacing_makes_up_jitter_and_not_stalls() -> None:
 
 
 def test_busy_figures_of_the_pacing_periods() -> None:
-    from host.controller.session_steps import busy_figures
+    from host.session.steps import busy_figures
 
     b = busy_figures([0.002, 0.004, 0.006, 0.008], 0.01)
     assert b["duty"] == 0.5 and b["max_ms"] == 8.0 and b["periods"] == 4
