@@ -27,9 +27,12 @@ def test_an_operator_asking_more_than_can_be_rendered_is_saturated_not_run_away(
     rec = read_recording(res.recording)
     fmax = [msg["force_max"] for name in ("thumb", "index")
             for _, msg in rec[f"/thimble/{name}/state"] if msg["mode"] in ("ACTIVE", 1)]
-    # σ_max as the governor sees it through the run: the thimbles' reported force_max (the
-    # median: a transient low report while a platform settles is not the renderable maximum)
-    sigma_max = float(np.median([f for f in fmax if f > 0])) / S_H
+    # σ_max as the governor sees it through the run: the thimbles' reported force_max. Its
+    # upper end (the 90th percentile: a transient low report while a platform settles is not
+    # the renderable maximum, and within a press force_max falls by the FSR's gain over the
+    # force estimate, up to ~8 % here, since the device keeps the FSR's own reading under
+    # 0.85 × cap: the squeeze met the first, higher one)
+    sigma_max = float(np.percentile([f for f in fmax if f > 0], 90)) / S_H
     sq = np.array([msg["squeeze_mean"] for _, msg in rec["/subtask/state"]])
     assert 15.0 < sigma_max < 25.0
     assert np.nanmax(sq) <= 1.1 * sigma_max, (np.nanmax(sq), sigma_max)
