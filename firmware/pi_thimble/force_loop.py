@@ -1,4 +1,5 @@
-"""The FORCE-mode regulator: the platform displacement d that makes the FSR read the set point.
+"""The FORCE-mode regulator: the platform displacement d that makes the force estimate (the FSR
+corrected for its creep and hysteresis, :mod:`pi_thimble.force_observer`) read the set point.
 
 Pure (time is passed in), one :meth:`ForceLoop.step` per device period. The plant is the
 finger pad, F ≈ k (d − g) beyond a contact gap g, with k and g unknown to the device (they
@@ -9,9 +10,9 @@ servos (50 Hz frames, speed limit), the platform and the FSR's low-pass. The loo
   With k̂ = k the open loop is ω_c/s (crossover ω_c = 2π·2.5 Hz ≈ 16 rad/s) behind a delay
   of about 30–40 ms (servo frame, FSR filter, loop period): phase margin ≈ 55°, a nearly
   first-order step response (time constant 1/ω_c ≈ 65 ms). Measured over the emulator
-  (tests/firmware/test_force_loop.py), a 0 → 2 N step settles to ±5 % in 0.16–0.42 s for
-  250–2000 N/m with at most 7 % overshoot. k̂ starts at the stiff end of the range, so a
-  finger not yet measured lowers the loop gain, never raises it.
+  (tests/firmware/test_force_loop.py), a 0 → 2 N step settles to ±5 % in 0.17–0.41 s for
+  250–2000 N/m with at most 2 % overshoot (4 % of the pad's true force). k̂ starts at the
+  stiff end of the range, so a finger not yet measured lowers the loop gain, never raises it.
 - **Stiffness and gap estimate:** an exponentially weighted least-squares line F = k (d − g)
   through the (d, F) samples in contact (memory ``estimate_tau_s``; d taken
   ``estimate_delay_s`` earlier: servo frame, servo travel and FSR filter delay the force behind
@@ -19,7 +20,10 @@ servos (50 Hz frames, speed limit), the platform and the FSR's low-pass. The loo
   platform says nothing about k); k̂
   is kept in [k_min, k_max] and starts at ``k_init_n_m``, the stiff end of the range, so that a
   finger not yet measured makes the loop slower, never unstable.
-- **Approach:** without contact (F < ``contact_n``) while a force is asked, the platform moves
+- **Contact** begins when the force reaches ``contact_n`` and ends when it falls below
+  ``release_n`` (the FSR near its break force): a first touch that dips just under
+  ``contact_n`` is still the finger, not a reason to back off to a shallow approach limit.
+- **Approach:** without contact while a force is asked, the platform moves
   toward the finger at ``approach_speed_m_s``, no farther than the estimated gap +
   max(``touch_margin_m``, 2 ``contact_n`` / k̂) (or ``search_d_m`` before any contact);
   asked for nothing, it waits at the estimated gap − ``touch_margin_m`` (0 before any contact).
@@ -36,9 +40,10 @@ servos (50 Hz frames, speed limit), the platform and the FSR's low-pass. The loo
   regulated d once commands are fresh again (the platform returns at ``d_rate_max_m_s``,
   ≈ 0.15 s for 4.5 mm, then regulates); after a force-cap SAFE or a fault it starts again from the
   platform's pose (:meth:`ForceLoop.reset`).
-- **Limits and anti-windup:** the set point is clipped to ``cap_ratio`` × the force cap (the
-  safety machine's retract threshold is never the regulation target); d is clipped to
-  [0, d_limit]; at a clip, or when the device reports the pose unreachable (servo pulses
+- **Limits and anti-windup:** the set point is clipped to ``cap_ratio`` × the force cap it is
+  given (the safety machine's retract threshold is never the regulation target; the device
+  gives the cap over the FSR's gain, so the FSR's own reading stays under it too); d is
+  clipped to [0, d_limit]; at a clip, or when the device reports the pose unreachable (servo pulses
   saturated, :meth:`ForceLoop.hold`), the integrator keeps the last reachable d instead of
   winding up; |ḋ| ≤ ``d_rate_max_m_s``.
 - **What it can render:** :meth:`ForceLoop.force_max`, the State's ``force_max``: in contact
@@ -62,6 +67,7 @@ class ForceLoopParams:
     k_min_n_m: float = 100.0  #: estimate bounds [N/m]
     k_max_n_m: float = 5000.0
     contact_n: float = 0.3  #: measured force that counts as contact [N] (> FSR break force)
+    release_n: float = 0.25  #: … and below which it ends [N] (the FSR near its break force)
     approach_speed_m_s: float = 0.02  #: platform speed toward a finger not touched [m/s]
     search_d_m: float = 0.0025  #: farthest travel without contact before any contact [m]
     touch_margin_m: float = 0.0005  #: approach limit beyond the estimated gap [m] (at least
@@ -165,7 +171,7 @@ class ForceLoop:
             return self.d  # nothing sensible to do with this sample: hold
         f_set = min(max(set_point_n, 0.0), p.cap_ratio * force_cap)
         self.set_point = f_set
-        contact = force_n >= p.contact_n
+        contact = force_n >= (p.release_n if self.contact else p.contact_n)
         d0 = self.d
         step_max = p.d_rate_max_m_s * dt
         hist = self._d_hist
