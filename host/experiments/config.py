@@ -39,10 +39,24 @@ TARGET_TOL_M, TARGET_TOL_RAD = 0.02, 0.05
 #: A pad carrying less than this normal force [N] while the object is held off its support
 #: has lost contact (the drop rule's threshold).
 PAD_MIN_FORCE = 0.5
-#: ... for at least this long at a stretch [s]: shorter dips are contact chatter at a change of
-#: load (lift-off: 1–4 ms at N = 8), reported as ``pad_contact_chatter_s`` and not judged; the
-#: drop rule's ``max_loss_time`` is 0.05 s.
+#: Fewer than two pads pressing while the object is off its support fails at once (no grace
+#: time: one pad cannot hold an object by friction). A single pad below PAD_MIN_FORCE while at
+#: least two others press (N ≥ 3) has lost contact when it stays there for at least this long
+#: [s]; shorter dips are contact chatter at a change of load (lift-off: 1–4 ms at N = 8, the
+#: object's slip over the pads during them reported as ``dip_slip_path_max_m``), reported as
+#: ``pad_contact_chatter_s`` and not judged. Why a grace time is physical there: the other
+#: pads still hold the object (their normal forces and friction carry it), and a soft pad
+#: whose load changes within a few milliseconds is a pad whose indentation (≈ 1 mm at 15 N)
+#: passes through zero, not a pad that left: see docs/experiments.md.
 PAD_LOSS_MIN_S = 0.01
+#: The slip criterion, part of the drop rule: no pad may slide over the held object by more
+#: than this in a run [m] (the path ∫ |v_slip| dt of the pad's material point over the
+#: object's at their contact, MuJoCo's, evaluation only). Below the tangential displacement a
+#: soft pad takes elastically before it slides as a whole (Mindlin's partial slip of a Hertz
+#: contact, δ = 3 μ P / (16 G a): 1.5 mm at the paper's 15 N on the 2 cm silicone pad, 0.6 mm
+#: at 3.75 N), so more than this is gross slip, not the pad's compliance; see
+#: docs/experiments.md.
+SLIP_MAX_M = 1e-3
 #: The held squeeze of all pads together by default [N] (ExperimentConfig.squeeze_per_pad).
 TOTAL_SQUEEZE = 30.0
 #: The pads' mean normal force while held is within this share of the squeeze set point, and
@@ -64,6 +78,19 @@ GOALS: dict[str, dict[str, Any]] = {
     "ii": {"angular_velocity_error_mean": 8.05e-4, "angular_velocity_error_peak": 0.017},
     "iii": {"manipulation_error_mean": 2.6e-3},
 }
+#: The same goals on the object's true motion (the simulator's, evaluation only): (i), (ii) the
+#: object's twist against v_c^d instead of v_c = J_c v; (iii) each pad's velocity relative to
+#: the object at their contact (what the relative subtask is to hold at zero) instead of v_r.
+OBJECT_GOALS: dict[str, dict[str, Any]] = {
+    "i": {"object_velocity_error_mean": GOALS["i"]["velocity_error_mean"],
+          "object_velocity_error_peak": GOALS["i"]["velocity_error_peak"]},
+    "ii": {"object_angular_velocity_error_mean": GOALS["ii"]["angular_velocity_error_mean"],
+           "object_angular_velocity_error_peak": GOALS["ii"]["angular_velocity_error_peak"]},
+    "iii": {"object_manipulation_error_mean": GOALS["iii"]["manipulation_error_mean"]},
+}
+#: The margin the runs keep on the goals, on v_c and on the object's truth alike (reported, not
+#: judged): |metric| ≤ (1 − MARGIN) × bound.
+MARGIN = 0.3
 
 
 #: Wrist F/T imperfections of the experiments (1σ white noise per axis and 1σ of each arm's

@@ -46,12 +46,41 @@ def long_runs(mask: np.ndarray, min_len: int) -> np.ndarray:
     flat = m.reshape(m.shape[0], -1)
     out = np.zeros_like(flat)
     for j in range(flat.shape[1]):
-        col = flat[:, j].astype(np.int8)
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], col, [0]])))
-        for a, b in zip(edges[::2], edges[1::2], strict=True):
+        for a, b in runs(flat[:, j]):
             if b - a >= min_len:
                 out[a:b, j] = True
     return out.reshape(m.shape)
+
+
+def runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The runs of consecutive True samples of a (T,) mask as [start, end) index pairs."""
+    col = np.asarray(mask, dtype=np.int8).reshape(-1)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], col, [0]])))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def below_two_pads(held: np.ndarray, on_support: np.ndarray, pad_force: np.ndarray,
+                   min_force: float) -> np.ndarray:
+    """(T,) bool: held off its support with fewer than two pads pressing ≥ ``min_force`` [N]
+    (one pad cannot hold an object by friction)."""
+    return held & ~on_support & (np.count_nonzero(pad_force >= min_force, axis=1) < 2)
+
+
+def slip_distance(pad_slip: np.ndarray, mask: np.ndarray, dt: float) -> np.ndarray:
+    """How far each pad slid over the object on the samples of ``mask`` (T,): the path
+    ∫ |v_slip| dt of the sliding speeds ``pad_slip`` (T, N) [m/s] → (N,) [m]."""
+    return np.sum(np.asarray(pad_slip)[np.asarray(mask, dtype=bool)], axis=0) * dt
+
+
+def dip_slip(pad_slip: np.ndarray, dips: list[tuple[int, int]], dt: float) -> tuple[float, float]:
+    """The object's slip over the pads during each dip [start, end): the largest path any pad
+    slid within one dip [m], and the largest sliding speed in any dip [m/s] (0, 0 without
+    dips)."""
+    if not dips:
+        return 0.0, 0.0
+    s = np.asarray(pad_slip)
+    path = max(float(np.max(np.sum(s[a:b], axis=0))) * dt for a, b in dips)
+    return path, max(float(np.max(s[a:b])) for a, b in dips)
 
 
 def object_dropped(
@@ -66,6 +95,8 @@ def object_dropped(
     min_force: float = 0.5,
     max_loss_time: float = 0.05,
     floor_z: float = 0.2,
+    pad_slip: np.ndarray | None = None,
+    max_slip: float = np.inf,
 ) -> bool:
     """Whether the team lost the object.
 
@@ -81,14 +112,19 @@ def object_dropped(
     Dropped if: the object falls below ``floor_z``; or, while held, it slips more than
     ``max_offset`` from the grasp; or, while held and off its support, fewer than two pads
     press on it (force ≥ ``min_force``) for longer than ``max_loss_time`` — one pad cannot
-    hold an object by friction. (A single pad that loses contact while the others hold the
-    object is not a drop; the experiments report it separately.)
+    hold an object by friction; or, given the pads' sliding speeds ``pad_slip`` (T, N)
+    [m/s], some pad slid over the object by more than ``max_slip`` [m] while it was held
+    (:func:`slip_distance`). (A single pad that loses contact while the others hold the
+    object is not a drop; the experiments judge it separately, as they judge any moment
+    below two pads.)
     """
     if np.any(obj_z < floor_z):
         return True
     if np.any(held & (obj_offset > max_offset)):
         return True
-    lost = held & ~on_support & (np.count_nonzero(pad_force >= min_force, axis=1) < 2)
+    if pad_slip is not None and np.any(slip_distance(pad_slip, held, dt) > max_slip):
+        return True
+    lost = below_two_pads(held, on_support, pad_force, min_force)
     limit = max(1, int(round(max_loss_time / dt)))
     return bool(long_runs(lost, limit + 1).any())  # longer than max_loss_time
 

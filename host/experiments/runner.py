@@ -234,6 +234,7 @@ class _Run:
         """One sample (absolute sim time; shifted to the paper's window at the end)."""
         out, ref = self._out(), self.integ.reference
         p_o, _ = self.team.object_pose()
+        slip, rate = self.team.pad_contact_motion()  # evaluation only
         self.rec.add(
             t=self.obs.t, phase=phase, held=held,
             v_c=out.v_c, v_c_d=ref.v_c_d, v_r=self.v_r_pair(), e_c=out.e_c,
@@ -242,6 +243,7 @@ class _Run:
             squeeze=float(np.mean(self.sensed)), pad_force=self.team.pad_contact_forces(),
             obj_z=p_o[2], obj_offset=self.object_offset(),
             on_support=self.team.object_on_support(), v_obj=self.team.object_velocity(),
+            pad_slip_v=slip, pad_normal_rate=rate,
             margin=self.limits.margin(self.obs.q),
         )
 

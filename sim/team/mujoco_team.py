@@ -323,6 +323,49 @@ class MujocoTeam:
         self._forces()
         return self._pad_f[:, 3].copy()
 
+    def pad_contact_motion(self) -> tuple[np.ndarray, np.ndarray]:
+        """How each pad moves over the object where they touch, now (evaluation only).
+
+        For each pad's contact with the object: the velocity of the pad's material point at the
+        contact point minus the object's (``mj_jac`` of both bodies at the contact), split into
+        its part along the contact normal and the rest. Returns the sliding velocity (N, 3)
+        [m/s, world] and the normal rate (N,) [m/s] (positive: the pad moves out of the
+        object); zeros for a pad without contact, the mean for a pad with several contacts.
+        A pad that sticks or rolls has no sliding velocity; a slipping one has the rate at
+        which the object moves relative to it. Sampled once per control period, at the state
+        the next observation reads.
+        """
+        m, d, n = self.model, self.data, self.n_robots
+        slip = np.zeros((n, 3))
+        rate = np.zeros(n)
+        if d.ncon == 0:
+            return slip, rate
+        count = np.zeros(n)
+        obj = self._obj_geom
+        jp, jr = self._jacp, self._jacr
+        jp2, jr2 = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        g = d.contact.geom
+        for c in np.flatnonzero((g[:, 0] == obj) | (g[:, 1] == obj)).tolist():
+            con = d.contact[c]
+            other = int(con.geom[1] if con.geom[0] == obj else con.geom[0])
+            k = int(self._pad_of_geom[other])
+            if k < 0:
+                continue
+            mujoco.mj_jac(m, d, jp, jr, con.pos, self._pad_body[k])
+            mujoco.mj_jac(m, d, jp2, jr2, con.pos, self._obj_body)
+            v = (jp - jp2) @ d.qvel  # pad minus object at the contact point (world)
+            nrm = con.frame[:3]  # from geom1 to geom2
+            if int(con.geom[0]) == obj:  # make it point from the object to the pad
+                nrm = -nrm
+            vn = float(v @ nrm)
+            slip[k] += v - vn * nrm
+            rate[k] += vn
+            count[k] += 1
+        hit = count > 0
+        slip[hit] /= count[hit, None]
+        rate[hit] /= count[hit]
+        return slip, rate
+
     def pad_contact_force_vectors(self) -> np.ndarray:
         """Force (N, 3) [N, world] each pad exerted on the object, last control period."""
         self._forces()
