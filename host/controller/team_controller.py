@@ -32,7 +32,7 @@ import numpy as np
 from host.controller import quaternion as quat
 from host.controller.dynamics import TaskDynamics
 from host.controller.errors import ControllerError, GainError, NotLatchedError
-from host.controller.friction import FrictionCompensation
+from host.controller.friction import FrictionCompensation, FrictionState
 from host.controller.grasp import (  # noqa: F401 - the grasp pieces, one import for users
     LoadCompensation,
     SqueezeSensing,
@@ -44,6 +44,7 @@ from host.controller.grasp import (  # noqa: F401 - the grasp pieces, one import
     squeeze_set_point,
 )
 from host.controller.impedance import SubtaskEnergy
+from host.controller.integral import CooperativeIntegral
 from host.controller.reference import ReferenceIntegrator, SubtaskReference
 from host.controller.subtasks import Grasp, grasp_from_poses
 from host.team.interface import TeamObservation
@@ -127,10 +128,23 @@ class Gains:
     centripetal: bool = True
     subtask_coriolis: bool = False
     centroid_weights: str = "inertia"  # weights w_i of (10): "uniform" (paper, 1/N) or "inertia"
+    # integral action on the cooperative pose error, h_c^I = −K_I ∫ e_c dt added to (20)
+    # (host.controller.integral; not in the paper): K_I [N/(m s) ×3, N m/(rad s) ×3] (all 0:
+    # off), the bound on |h_c^I| per axis [N ×3, N m ×3] and the error band it integrates in
+    # [m, rad]
+    integral_k_i: tuple[float, ...] = (1000.0, 1000.0, 1000.0, 10.0, 10.0, 10.0)
+    integral_limit: tuple[float, ...] = (5.0, 5.0, 5.0, 0.5, 0.5, 0.5)
+    integral_band: tuple[float, ...] = (0.005, 0.05)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "D_c", _vec(self.D_c, 6, "Gains.D_c"))
         object.__setattr__(self, "D_r", _vec(self.D_r, 6, "Gains.D_r"))
+        object.__setattr__(self, "integral_k_i", _vec(self.integral_k_i, 6,
+                                                      "Gains.integral_k_i"))
+        object.__setattr__(self, "integral_limit", _vec(self.integral_limit, 6,
+                                                        "Gains.integral_limit"))
+        object.__setattr__(self, "integral_band", _vec(self.integral_band, 2,
+                                                       "Gains.integral_band"))
         for name in ("k_c", "kappa_c", "k_r", "kappa_r", "k_ns", "d_ns", "inertia_damping"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
@@ -354,9 +368,17 @@ class TeamController:
         self.n = n_robots
         #: identified joint friction added to τ (host.controller.friction); None: off
         self.friction = friction if friction is not None and friction.active else None
+        #: its state (identified coefficients, the gate of the measured q̇); kept across
+        #: grasps: the friction is the joints', not the grasp's
+        self.friction_state = (FrictionState(self.friction, n_robots)
+                               if self.friction is not None else None)
+        self._dt = 0.0  # the period of the current step [s] (0 at the first)
         self.gains = gains if gains is not None else Gains()
         self._s: _State | None = None
         g = self.gains
+        #: integral action on the cooperative pose error (host.controller.integral); None: off
+        integral = CooperativeIntegral(g.integral_k_i, g.integral_limit, g.integral_band)
+        self.integral = integral if integral.active else None
         self._damp = g.inertia_damping * _I6
         # gains of all subtasks (row 0 cooperative, rows 1.. pairs) as [−D | −K]   (N, 12)
         self._nDK = -np.array([list(g.D_c) + [g.k_c] * 3 + [g.kappa_c] * 3]
@@ -483,6 +505,8 @@ class TeamController:
             P = P + (np.eye(3) - P.sum(axis=0)) / self.n  # exact Σ P_i = I after rounding
         grasp = grasp_from_poses(obs.p, obs.quat, po, q_o, w, P)
         self._s = _State(grasp=grasp, q_ns=np.array(obs.q, dtype=float))
+        if self.integral is not None:
+            self.integral.reset()
         self._c_right = quat.right_matrix(grasp.c)  # (N, 4, 4): u_i = q_i ⋆ c_i = R4(c_i) q_i
         self._w = grasp.weights.copy()
         self._P = None if grasp.P is None else grasp.P.copy()
@@ -544,9 +568,13 @@ class TeamController:
         s = self._s
         if s is None:
             raise NotLatchedError("TeamController.step: call latch(obs) first")
+        dt = self._dt = obs.t - s.t_prev if s.t_prev is not None else 0.0
         dyn = self._task_dynamics(obs, s)
         sub = self._subtask_state(obs, dyn)
         d, dq_r = self._laws(ref, sub)
+        if self.integral is not None:  # h_c^I from the integral so far, then this error in
+            self._H0 += self.integral.wrench
+            self.integral.update(self._VE_e[0], dt)
         z = self._team_wrench(ref, obs, dyn, sub)
         tau = self._torques(obs, dyn, z, sub, ref)
         Ee = self._VE_e.copy()
@@ -680,12 +708,18 @@ class TeamController:
         q̇_ref,i = J_i^# W_i v_c^d = M_q⁻¹ J_iᵀ Λ_i W_i v_c^d (the dynamically consistent
         inverse; Λ_i W_i is already in G); raises ControllerError if they are not finite."""
         tau = (dyn.Jt @ self._z3)[:, :, 0] + dyn.y
-        if self.friction is not None:
+        if self.friction is not None and self.friction_state is not None:
             dq_ref = None
+            v_d = np.asarray(ref.v_c_d, dtype=float)
             if self.friction.reference:
-                hw = sub.G[:, :, :6] @ np.asarray(ref.v_c_d, dtype=float)  # Λ_i W_i v_c^d
+                hw = sub.G[:, :, :6] @ v_d  # Λ_i W_i v_c^d
                 dq_ref = (dyn.X @ hw[:, :, None])[:, :, 0]
-            tau = tau + self.friction.torque(obs.dq, dq_ref)
+            moving = bool(np.any(v_d != 0.0))
+            tau_fb = None
+            if self.friction.adapt_rate > 0:  # the cooperative feedback's joint torques
+                hfb = sub.G[:, :, :6] @ (sub.Mci @ self._H0)  # Λ_i W_i M_c⁻¹ H_0
+                tau_fb = (dyn.Jt @ hfb[:, :, None])[:, :, 0]
+            tau = tau + self.friction_state.torque(obs.dq, dq_ref, moving, self._dt, tau_fb)
         zt = self._zt
         if zt.shape[0] != tau.size:
             zt = self._zt = np.zeros(tau.size)

@@ -117,6 +117,8 @@ class ExperimentConfig:
     gains: Gains = field(default_factory=Gains)
     arm: ArmParams = field(default_factory=ArmParams)  # arm dynamics (friction, damping, pad)
     object_mass: float = 0.5  # [kg]
+    #: the scene's contact model (sim.team.scene.SceneConfig): None keeps the scene's default
+    scene_options: tuple[tuple[str, Any], ...] = ()
     timestep: float = 0.0005  # physics step [s] (2 per 1 ms control period)
     gap: float = 0.01  # pad → object at home for (i), (ii) [m]
     gap_iii: float = 0.05  # pad → object at home for (iii) [m]
@@ -128,6 +130,10 @@ class ExperimentConfig:
     #: joint friction compensation: the share of the arm's true Coulomb and viscous friction
     #: the controller's identified model has (0: off; see host.controller.friction)
     friction_identified: float = 0.8
+    friction_measured: bool = True  # its Coulomb term also reads the measured q̇ (in motion)
+    #: the online identification of its Coulomb coefficient, γ [N m / (rad/s) / s] (0: off)
+    friction_adapt_rate: float = 5.0
+    friction_adapt_range: tuple[float, float] = (0.8, 1.5)  # f̂_c within these × identified
     #: "box", "cylinder", or None: the scene's default (box for N ≤ 4, cylinder for N ≥ 5;
     #: ``sim.team.scene.SceneConfig.shape``)
     object_shape: str | None = None
@@ -140,7 +146,7 @@ class ExperimentConfig:
     impact_force: float | None = None
     lift: float = 0.05  # prelude lift [m]
     prelude: float = 2.5  # prelude move duration [s]
-    settle: float = 1.5  # pause after the grasp and after the prelude [s]
+    settle: float = 3.0  # pause after the grasp, after the prelude and after the load freeze [s]
 
     def __post_init__(self) -> None:
         if self.name not in EXPERIMENTS:

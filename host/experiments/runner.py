@@ -125,12 +125,14 @@ class _Run:
         self.team = open_team(MujocoTeamConfig(
             scene=SceneConfig(n_robots=cfg.n_robots, object_mass=cfg.object_mass,
                               timestep=cfg.timestep, gap=gap, arm=cfg.arm,
-                              object_shape=cfg.object_shape),
+                              object_shape=cfg.object_shape, **dict(cfg.scene_options)),
             control_dt=1e-3, noise=noise, seed=cfg.seed))
         self.dt = self.team.dt
         fi = cfg.friction_identified
         self.ctl = TeamController(cfg.n_robots, cfg.gains, FrictionCompensation(
-            coulomb=fi * cfg.arm.frictionloss, viscous=fi * cfg.arm.damping))
+            coulomb=fi * cfg.arm.frictionloss, viscous=fi * cfg.arm.damping,
+            measured=cfg.friction_measured, adapt_rate=cfg.friction_adapt_rate,
+            adapt_range=cfg.friction_adapt_range))
         obs = self.team.observe()
         self.ref0 = self.ctl.latch(obs)
         self.load = LoadCompensation(cfg.load_cutoff_hz) if cfg.load_compensation else None

@@ -27,6 +27,10 @@ from sim.team.errors import SceneError
 from sim.team.lwr import ArmParams, actuator_xml, arm_xml, sensor_xml
 
 N_MIN, N_MAX = 2, 8
+#: Contact softness of every geom (MuJoCo solref: time constant [s], damping ratio; solimp):
+#: the stiff-contact range, a 15 N squeeze indents the pad ≈ 1 mm.
+SOLREF = (0.005, 1.0)
+SOLIMP = (0.95, 0.99, 0.001)
 
 
 @dataclass(frozen=True)
@@ -47,6 +51,23 @@ class SceneConfig:
     gap: float = 0.01  # initial pad tip → object surface distance [m]
     timestep: float = 0.0005  # physics step [s]
     arm: ArmParams = field(default_factory=ArmParams)
+    #: Contact model of the grasp (see ``scene_xml`` and docs/experiments.md, "The creep").
+    #: Time constant [s] of the pad–object contacts' friction rows (MuJoCo ``solreffriction``
+    #: of an explicit pair per pad): MuJoCo holds a sticking contact only through a velocity
+    #: feedback of rate 2/(d_max τ) on the slip, so that a slip acceleration a it does not
+    #: model (the J̇ q̇ of a moving arm's pad, the regularisation of the soft friction) leaves
+    #: a steady slip a d_max τ / 2. Two physics steps (1 ms) is the smallest τ MuJoCo keeps
+    #: stable; None: the pads' contacts take the geoms' solref (0.005 s) and priority.
+    pad_friction_timeconst: float | None = 0.001
+    #: Iterations of MuJoCo's noslip solver (0: off): a second pass over every friction row
+    #: without the soft-constraint regularisation, so that a contact inside its friction cone
+    #: does not creep under a steady tangential load (and a joint's Coulomb friction holds it
+    #: at rest instead of letting it creep).
+    noslip_iterations: int = 10
+    #: MuJoCo's ratio of frictional to normal constraint impedance (elliptic cones): the soft
+    #: friction's regularisation falls as 1 / impratio, and with it the creep of a contact
+    #: under a steady tangential load
+    impratio: float = 10.0
 
     def __post_init__(self) -> None:
         if not N_MIN <= self.n_robots <= N_MAX:
@@ -62,6 +83,16 @@ class SceneConfig:
             raise SceneError(f"timestep={self.timestep}: allowed (0, 1e-3] s")
         if self.gap < 0:
             raise SceneError(f"gap={self.gap}: must be >= 0 m")
+        tc = self.pad_friction_timeconst
+        if tc is not None and not (isinstance(tc, int | float) and 2 * self.timestep <= tc <= 1.0):
+            raise SceneError(f"pad_friction_timeconst={tc!r}: allowed None or a time in "
+                             f"[2 timestep = {2 * self.timestep:g}, 1] s (MuJoCo is unstable "
+                             "below two physics steps)")
+        if not (isinstance(self.impratio, int | float) and 1 <= self.impratio <= 1000):
+            raise SceneError(f"impratio={self.impratio!r}: allowed a number in [1, 1000]")
+        if not (isinstance(self.noslip_iterations, int) and 0 <= self.noslip_iterations <= 1000):
+            raise SceneError(f"noslip_iterations={self.noslip_iterations!r}: allowed an "
+                             "integer in 0..1000")
 
     def base_angles(self) -> np.ndarray:
         """θ_i [rad] of each arm's base around the centre, shape (N,)."""
@@ -128,15 +159,28 @@ def scene_xml(cfg: SceneConfig) -> str:
     half_h = sz / 2
     table_top = cfg.object_height - half_h
     tx, ty = cfg.table_size
+    _solimp = " ".join(f"{x:g}" for x in SOLIMP)
+    pairs = ""
+    if cfg.pad_friction_timeconst is not None:
+        # an explicit pair per pad: the pad's own friction and condim (as its priority gives
+        # them to the dynamic contact), the default softness in the normal direction and the
+        # friction rows' own time constant; MuJoCo then drops the dynamic pad–object contact
+        mu, tors, roll = cfg.arm.friction
+        pairs = "<contact>" + "".join(
+            f'<pair geom1="r{i}_pad" geom2="object" condim="{cfg.arm.condim}" '
+            f'friction="{mu:g} {mu:g} {tors:g} {roll:g} {roll:g}" solref="{SOLREF[0]:g} '
+            f'{SOLREF[1]:g}" solimp="{_solimp}" '
+            f'solreffriction="{cfg.pad_friction_timeconst:g} 1"/>'
+            for i in range(n)) + "</contact>"
     # contype/conaffinity: pads (1,1), object (1,3), table and floor (2,2):
     # pad–object, pad–pad, object–table, object–floor collide; pad–table/floor do not.
     return f"""<mujoco model="lwr_team_{n}">
   <compiler angle="degree" autolimits="true"/>
   <option timestep="{cfg.timestep}" integrator="implicitfast" cone="elliptic"
-          impratio="10" gravity="0 0 -9.81"/>
+          impratio="{cfg.impratio:g}" noslip_iterations="{cfg.noslip_iterations}" gravity="0 0 -9.81"/>
   <size memory="8M"/>
   <visual><global offwidth="1280" offheight="960"/></visual>
-  <default><geom solref="0.005 1" solimp="0.95 0.99 0.001"/></default>
+  <default><geom solref="{SOLREF[0]:g} {SOLREF[1]:g}" solimp="{_solimp}"/></default>
   <worldbody>
     <light pos="0 0 3" dir="0 0 -1" directional="true"/>
     <geom name="floor" type="plane" size="3 3 0.1" contype="2" conaffinity="2"
@@ -152,6 +196,7 @@ def scene_xml(cfg: SceneConfig) -> str:
     </body>
     {"".join(arms)}
   </worldbody>
+  {pairs}
   <actuator>{"".join(acts)}</actuator>
   <sensor>{"".join(sens)}</sensor>
 </mujoco>
