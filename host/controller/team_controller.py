@@ -112,10 +112,13 @@ class Gains:
     # relative damping D_r, diagonal, per pair [N s/m ×3, N m s/rad ×3]
     D_r: tuple[float, ...] = (300.0, 300.0, 300.0, 5.0, 5.0, 5.0)
     k_r: float = 500.0  # relative translational stiffness [N/m]
-    # relative rotational stiffness κ_r [N m/rad]: the paper leaves it; we hold the hard-finger
-    # relative orientation with the cooperative value (κ_r = κ_c, damping ratio ≈ 1–2 with the
-    # LWR's end-effector rotational inertia and D_r's 5 N m s/rad).
-    kappa_r: float = 15.0
+    # relative rotational stiffness κ_r [N m/rad]: the paper leaves it. The hard-finger
+    # relative orientation is all that holds a point-contact pad's orientation to the object's
+    # (its rolling resistance is ≈ 3 mN m): at 15 N m/rad a 2 kg object's lift-off pitched the
+    # two pads of an N = 2 grasp by ±43 mrad and the formation, which follows the pads'
+    # orientations (13), turned the object by 0.052 rad; 50 N m/rad holds them to ±13 mrad
+    # (damping ratio ≈ 1 with the wrist's rotational inertia and D_r's 5 N m s/rad).
+    kappa_r: float = 50.0
     k_ns: float = 10.0  # null-space posture stiffness [N m/rad]
     d_ns: float = 2.0  # null-space posture damping [N m s/rad]
     inertia_damping: float = 1e-6  # λ added to J M_q⁻¹ Jᵀ before inverting [1/kg, 1/(kg m²)]

@@ -145,6 +145,12 @@ class ExperimentConfig:
     #: 30 N for 15 N at N = 2)
     impact_force: float | None = None
     lift: float = 0.05  # prelude lift [m]
+    #: the lift-off: the first ``liftoff`` [m] of the lift in ``liftoff_time`` [s], then held
+    #: ``liftoff_hold`` [s], so that the pads take the object's weight from the table slowly
+    #: and the load feed-forward has identified it before the object moves (0: one move)
+    liftoff: float = 0.005
+    liftoff_time: float = 1.5
+    liftoff_hold: float = 1.0
     prelude: float = 2.5  # prelude move duration [s]
     settle: float = 3.0  # pause after the grasp, after the prelude and after the load freeze [s]
 

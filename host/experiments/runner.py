@@ -359,14 +359,22 @@ def _prelude(run: _Run, delta_p: np.ndarray) -> None:
     load compensation identifies the object's load from the lift on and is frozen before the
     paper's window."""
     cfg = run.cfg
-    t0 = run.obs.t
     if run.load is not None:
         run.load.arm()
-    while run.obs.t - t0 < cfg.prelude:
-        v, a = min_jerk(run.obs.t - t0, cfg.prelude, delta_p)
-        vc, ac = np.zeros(6), np.zeros(6)
-        vc[:3], ac[:3] = v, a
-        run.tick(v_c_d=vc, dv_c_d=ac)
+    lift0 = np.array([0.0, 0.0, min(cfg.liftoff, float(delta_p[2]))])
+    for delta, duration, hold in ((lift0, cfg.liftoff_time, cfg.liftoff_hold),
+                                  (delta_p - lift0, cfg.prelude, 0.0)):
+        if duration <= 0 or not np.any(delta):
+            continue
+        t0 = run.obs.t
+        while run.obs.t - t0 < duration:
+            v, a = min_jerk(run.obs.t - t0, duration, delta)
+            vc, ac = np.zeros(6), np.zeros(6)
+            vc[:3], ac[:3] = v, a
+            run.tick(v_c_d=vc, dv_c_d=ac)
+        t1 = run.obs.t
+        while run.obs.t - t1 < hold:
+            run.tick(v_c_d=np.zeros(6))
     t1 = run.obs.t
     while run.obs.t - t1 < cfg.settle:
         run.tick(v_c_d=np.zeros(6))

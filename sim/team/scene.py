@@ -177,7 +177,8 @@ def scene_xml(cfg: SceneConfig) -> str:
     return f"""<mujoco model="lwr_team_{n}">
   <compiler angle="degree" autolimits="true"/>
   <option timestep="{cfg.timestep}" integrator="implicitfast" cone="elliptic"
-          impratio="{cfg.impratio:g}" noslip_iterations="{cfg.noslip_iterations}" gravity="0 0 -9.81"/>
+          impratio="{cfg.impratio:g}" noslip_iterations="{cfg.noslip_iterations}"
+          gravity="0 0 -9.81"/>
   <size memory="8M"/>
   <visual><global offwidth="1280" offheight="960"/></visual>
   <default><geom solref="{SOLREF[0]:g} {SOLREF[1]:g}" solimp="{_solimp}"/></default>
