@@ -19,7 +19,11 @@ mean internal force), through a first-order motor lag and a rate limit:
     e = F_target - F_p;   u* = clip(k_p e + k_i ∫e dt, ±u_max);   u' = (u* - u) / τ_m;
     da/dt = -u   (u > 0 closes)
 
-Without feedback (none received yet) the aperture follows a nominal minimum-jerk close from
+The lift waits for the squeeze to settle: the close phase lasts until the perceived internal
+force has stayed within ``settle_tol_n`` of the target for ``settle_hold_s`` (a person does not
+lift before the grip feels right), at most ``settle_max_s`` longer than planned; every later
+phase starts that much later (``settle_wait_s``). Without feedback there is nothing to wait
+for. Without feedback (none received yet) the aperture follows a nominal minimum-jerk close from
 `aperture_open` to `aperture_grasp`. If feedback stops after it was received, the aperture is
 held (the hand keeps its grip). Time advances on a fixed grid of 1/rate_hz, so the result is
 deterministic whatever the caller's timing: `step(t)` integrates up to t. With threaded=True a
@@ -96,6 +100,10 @@ class ScriptedParams:
     tremor_components: int = 4  # sinusoids per axis
     hand_pose: bool = True  # also report a hand frame (centre, fixed orientation)
     seed: int = 0  # tremor seed
+    #: the lift waits until the perceived force has been within this of the target [N] ...
+    settle_tol_n: float = 1.0
+    settle_hold_s: float = 0.5  # ... for this long [s] ...
+    settle_max_s: float = 4.0  # ... at most this long after the planned end of close [s]
 
     def __post_init__(self) -> None:
         if int(self.n_fingers) != self.n_fingers or self.n_fingers < 2:
@@ -123,6 +131,13 @@ class ScriptedParams:
         if self.tremor_rms_m < 0 or not 0 < self.tremor_band_hz[0] <= self.tremor_band_hz[1]:
             raise OperatorConfigError("tremor", (self.tremor_rms_m, self.tremor_band_hz),
                                       "rms >= 0 m, 0 < f_lo <= f_hi [Hz]")
+        if (not self.settle_tol_n > 0 or self.settle_hold_s < 0 or self.settle_max_s < 0
+                or not all(math.isfinite(x) for x in (self.settle_tol_n, self.settle_hold_s,
+                                                      self.settle_max_s))):
+            raise OperatorConfigError("settle_tol_n/settle_hold_s/settle_max_s",
+                                      (self.settle_tol_n, self.settle_hold_s,
+                                       self.settle_max_s),
+                                      "tol > 0 N, hold and max >= 0 s, all finite")
         axis = np.asarray(self.grasp_axis, dtype=float)
         if axis.shape != (3,) or not np.linalg.norm(axis) > 0:
             raise OperatorConfigError("grasp_axis", self.grasp_axis, "a non-zero 3-vector")
@@ -284,6 +299,9 @@ class ScriptedOperator(OperatorSource):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._last_t = math.nan
+        self._wait = 0.0  # how much later than planned the phases after close start [s]
+        self._settled_for = 0.0  # how long the perceived force has been near the target [s]
+        self._released = False  # the lift may start (the squeeze settled, or it waited long)
 
     def describe(self) -> str:
         p = self.params
@@ -365,14 +383,20 @@ class ScriptedOperator(OperatorSource):
         assert self._t0 is not None
         tau = k * self._dt
         t = self._t0 + tau
-        name, s = phase_at(tau, p.durations)
+        name, s = phase_at(tau - self._wait, p.durations)
+        if name not in ("approach", "close") and not self._released:
+            if self._fb_ever and self._wait < p.settle_max_s:
+                self._wait += self._dt  # hold the close until the squeeze has settled
+                name, s = "close", 1.0
+            else:
+                self._released = True
         if name != self._phase:
             if name == "open":
                 self._open_from = self._sq.aperture
             self._phase = name
         if k > 0:  # the aperture at k = 0 is the initial one
             self._sq = self._aperture_step(name, s, t)
-        centre = centre_at(tau, p)
+        centre = centre_at(tau - self._wait, p)
         tips = fingertips_from(centre, self._sq.aperture, self._dirs)
         if p.tremor_rms_m > 0:
             tips = tips + self._tremor.at(tau)
@@ -388,6 +412,10 @@ class ScriptedOperator(OperatorSource):
         if name in GRASP_PHASES:
             perceived = self._feedback_fresh(t)
             if perceived is not None:
+                near = abs(perceived - p.target_force_n) <= p.settle_tol_n
+                self._settled_for = self._settled_for + self._dt if near else 0.0
+                if name == "close" and self._settled_for >= p.settle_hold_s - 1e-9:
+                    self._released = True
                 return squeeze_step(st, perceived, self._dt, p)
             if not self._fb_ever:  # open loop: nominal close, then hold
                 if name == "close":
@@ -423,6 +451,12 @@ class ScriptedOperator(OperatorSource):
         return None if self._fb is None else self._fb[0]
 
     @property
+    def settle_wait_s(self) -> float:
+        """How much longer than planned the close phase lasted, waiting for the squeeze to
+        settle [s] (every later phase starts that much later)."""
+        return self._wait
+
+    @property
     def t0(self) -> float | None:
         """Script start time [s] on the source clock (None before the first step)."""
         return self._t0
@@ -431,7 +465,8 @@ class ScriptedOperator(OperatorSource):
         """(times (K,) [s from script start], centres (K, 3) [m]) of the planned object path.
 
         The object is held from the end of "close" to the start of "open"; before that it
-        sits at the pick position, after it at the place position.
+        sits at the pick position, after it at the place position. The plan's times: the
+        wait for the squeeze to settle (``settle_wait_s``) comes on top.
         """
         p = self.params
         ts = np.arange(0.0, p.total_duration + dt / 2, dt)  # (K,)

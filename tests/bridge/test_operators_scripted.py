@@ -125,6 +125,31 @@ def test_squeeze_converges_to_the_target_force(k):
     assert op.perceived_force is not None
 
 
+def test_the_lift_waits_for_the_squeeze_to_settle():
+    """A slow regulator (half the pick-and-place gains) has not settled at 12 N when the
+    planned close ends: the lift waits until the felt force has been within settle_tol_n of
+    the target for settle_hold_s, and every later phase moves by that wait."""
+    p = ScriptedParams(tremor_rms_m=0.0, kp=0.0005, ki=0.002, max_aperture_rate=0.01)
+    op, samples, forces = run(p, lambda a: 3000.0 * max(0.0, 0.08 - a), extra=6.0)
+    phases = np.array([s.phase for s in samples])
+    t = np.array([s.t for s in samples]) - 100.0
+    lift0 = int(np.flatnonzero(phases == "lift")[0])
+    planned = p.durations.approach + p.durations.close
+    assert op.settle_wait_s > 0.2
+    assert t[lift0] == pytest.approx(planned + op.settle_wait_s, abs=2 * DT)
+    hold = int(round(p.settle_hold_s / DT))  # the force fed back before each step
+    assert np.all(np.abs(forces[lift0 - hold - 1:lift0 - 1] - p.target_force_n)
+                  <= p.settle_tol_n)
+    assert abs(forces[lift0 - hold - 2] - p.target_force_n) > p.settle_tol_n
+    assert phases[-1] == DONE
+    # a squeeze that never settles (the object gives at most 8 N) waits settle_max_s, no more
+    op2, samples2, _ = run(p, lambda a: min(8.0, 3000.0 * max(0.0, 0.08 - a)), extra=6.0)
+    assert op2.settle_wait_s == pytest.approx(p.settle_max_s, abs=DT)
+    # open loop: nothing to wait for
+    op3, _, _ = run(p)
+    assert op3.settle_wait_s == 0.0
+
+
 def test_open_loop_closes_by_the_nominal_amount_and_reopens():
     p = ScriptedParams(tremor_rms_m=0.0)
     op, samples, _ = run(p)

@@ -188,10 +188,12 @@ def test_settles_on_set_points_with_object(point_team, n):
 
 
 def test_impedance_energy_decreases(point_team):
-    """No gravity, constant set points: team + object + controller-spring energy decreases."""
+    """No gravity, constant set points: team + object + controller-spring energy decreases.
+    (The paper's law: the integral action of host.controller.integral stores energy of its
+    own and is tested in test_integral.py.)"""
     n = 3
     team = point_team(n, seed=4, gravity=False)
-    ctl = TeamController(n, Gains(k_ns=0.0, d_ns=0.0))
+    ctl = TeamController(n, Gains(k_ns=0.0, d_ns=0.0, integral_k_i=(0.0,) * 6))
     ref = ctl.latch(team.observe())
     ref.p_c_d = ref.p_c_d + np.array([0.03, 0.02, -0.02])
     ref.q_c_d = quat.mul(quat.from_rotvec(np.array([0.1, -0.05, 0.15])), ref.q_c_d)

@@ -1,0 +1,101 @@
+"""host.controller.integral and its place in the law: h_c gains exactly h_c^I = −K_I ∫ e_c,
+bounded, inside its band, restarted with each grasp, and it removes the error of a constant
+disturbance that the paper's impedance alone leaves at d / k_c."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from host.controller.errors import GainError
+from host.controller.integral import CooperativeIntegral
+from host.controller.team_controller import Gains, TeamController
+
+K_I = (1000.0, 1000.0, 1000.0, 10.0, 10.0, 10.0)
+LIMIT = (5.0, 5.0, 5.0, 0.5, 0.5, 0.5)
+
+
+def test_integrates_the_error_inside_its_band_and_clamps() -> None:
+    ig = CooperativeIntegral(K_I, LIMIT, (0.005, 0.05))
+    e = np.array([1e-3, -2e-3, 0.0, 0.01, 0.0, -0.02])
+    ig.update(e, 0.01)
+    np.testing.assert_allclose(ig.z, e * 0.01)
+    np.testing.assert_allclose(ig.wrench, -np.asarray(K_I) * e * 0.01)
+    # the finite difference of the wrench is −K_I e
+    w0 = ig.wrench.copy()
+    ig.update(e, 1e-6)
+    np.testing.assert_allclose((ig.wrench - w0) / 1e-6, -np.asarray(K_I) * e, rtol=1e-6)
+    for _ in range(10000):  # winds up to its bound, not beyond
+        ig.update(e, 0.01)
+    assert np.all(np.abs(ig.wrench) <= np.asarray(LIMIT) + 1e-12)
+    np.testing.assert_allclose(np.abs(ig.wrench)[[0, 1, 3, 5]], np.asarray(LIMIT)[[0, 1, 3, 5]])
+    z = ig.z.copy()
+    ig.update(np.array([0.01, 0, 0, 0, 0, 0]), 0.01)  # 1 cm: outside the 5 mm band
+    np.testing.assert_array_equal(ig.z, z)
+    ig.update(np.array([0, 0, 0, 0.1, 0, 0]), 0.01)  # 0.1 rad: outside the 0.05 rad band
+    np.testing.assert_array_equal(ig.z, z)
+    ig.reset()
+    assert not np.any(ig.wrench)
+    assert not CooperativeIntegral((0.0,) * 6, LIMIT, (1, 1)).active
+
+
+def test_the_law_gains_exactly_the_integral_wrench(point_team) -> None:
+    """h_c = Wᵀh = c_c + g_c + h_c^cmd (12): with the integral, h_c^cmd gains −K_I z, the
+    integral of the earlier periods' errors (the first step after a latch is the paper's)."""
+    team = point_team(3, seed=2)
+    obs = team.observe()
+    plain = TeamController(3, Gains(integral_k_i=(0.0,) * 6))
+    withi = TeamController(3, Gains(integral_k_i=K_I, integral_limit=LIMIT))
+    assert plain.integral is None and withi.integral is not None
+    ref = plain.latch(obs)
+    withi.latch(obs)
+    ref.p_c_d = ref.p_c_d + np.array([1e-3, -5e-4, 2e-4])  # a small, constant error
+    a, b = plain.step(obs, ref), withi.step(obs, ref)
+    np.testing.assert_allclose(b.tau, a.tau, atol=1e-12)  # z = 0 at the first step
+    errors = []
+    for k in range(1, 6):
+        team.t = obs.t + 1e-3 * k
+        o = team.observe()
+        z = withi.integral.z.copy()
+        a, b = plain.step(o, ref), withi.step(o, ref)
+        np.testing.assert_allclose(b.h_c - a.h_c, -np.asarray(K_I) * z, atol=1e-9)
+        errors.append(b.e_c)
+    # z sums each period's error times its period (1 ms)
+    np.testing.assert_allclose(withi.integral.z, 1e-3 * np.sum(errors, axis=0), rtol=1e-9,
+                               atol=1e-15)
+    withi.latch(o)  # a new grasp restarts it
+    assert not np.any(withi.integral.z)
+
+
+def _hold_against(point_team, integral: bool) -> np.ndarray:
+    """The team holds its latched pose against a constant 2 N push on robot 0 along x (no
+    object); returns the cooperative position error [m] after 4 s."""
+    team = point_team(2, seed=3, with_object=False)
+    gains = Gains() if integral else Gains(integral_k_i=(0.0,) * 6)
+    ctl = TeamController(2, gains)
+    obs = team.observe()
+    integ = ctl.integrator(ctl.latch(obs))
+    push = np.zeros((2, 6))
+    push[0, 0] = 2.0
+    out = None
+    for _ in range(4000):
+        team.h_m = push.copy()
+        out = ctl.step(team.observe(), integ.step(team.dt))
+        team.apply(out.tau)
+        team.step()  # the team applies Jᵀ h_m, the push, itself
+    assert out is not None
+    return out.e_c[:3]
+
+
+def test_a_constant_disturbance_leaves_no_error(point_team) -> None:
+    e_pd = _hold_against(point_team, integral=False)
+    e_pi = _hold_against(point_team, integral=True)
+    assert e_pd[0] == pytest.approx(2.0 / 500.0, rel=0.05)  # d / k_c, the impedance's
+    assert abs(e_pi[0]) < 0.02 * abs(e_pd[0]), (e_pi, e_pd)
+
+
+def test_gains_are_validated() -> None:
+    with pytest.raises(GainError, match="integral_k_i"):
+        Gains(integral_k_i=(1.0, 2.0))
+    with pytest.raises(GainError, match="integral_band"):
+        Gains(integral_band=(0.01, -1.0))
