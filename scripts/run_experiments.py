@@ -35,10 +35,13 @@ import numpy as np  # noqa: E402
 from host.experiments.config import (  # noqa: E402
     FT_NOISE,
     GOALS,
+    MARGIN,
+    OBJECT_GOALS,
     PAD_LOSS_MIN_S,
     PAD_MIN_FORCE,
     PAD_SHARE_MIN,
     PAPER,
+    SLIP_MAX_M,
     SQUEEZE_TOL,
     TARGET_TOL_M,
     TARGET_TOL_RAD,
@@ -51,6 +54,12 @@ from sim.team.lwr import ArmParams  # noqa: E402
 NAMES = ("i", "ii", "iii")
 HEAVY_MASSES = {2: (1.0, 2.0, 4.0, 6.0), 4: (2.0, 4.0, 6.0)}  # [kg] per N, (iii)
 CACHE = ROOT / "out" / "experiments_cache"
+#: Figures of the runs before the ground-truth changes (the contact model, the controller
+#: additions, the procedure), judged by today's judge: measured once, kept as data (that code
+#: is gone), compared with today's runs in "Before and after".
+BEFORE = ROOT / "docs" / "figures" / "before.json"
+#: The scene's contact model before the changes (for the creep figure, on today's controller).
+OLD_CONTACT = (("pad_friction_timeconst", None), ("noslip_iterations", 0))
 TITLES = {"i": "(i) cooperative translation", "ii": "(ii) cooperative rotation about z",
           "iii": "(iii) relative approach and hold"}
 
@@ -58,24 +67,36 @@ TITLES = {"i": "(i) cooperative translation", "ii": "(ii) cooperative rotation a
 #: run after the grasp.
 ROWS = {
     "i": [("velocity_error_mean", "mean error (y, z) [m/s]", True),
+          ("object_velocity_error_mean", "object (truth): mean error (y, z) [m/s]", True),
           ("velocity_error_rms", "RMS error (y, z) [m/s]", True),
           ("velocity_error_peak", "peak abs. error (y, z) [m/s]", True),
+          ("object_velocity_error_peak", "object (truth): peak abs. error (y, z) [m/s]", True),
           ("velocity_error_peak_start", "spike in the first second (y, z) [m/s]", True),
           ("velocity_error_peak_end", "spike in the last second (y, z) [m/s]", True),
           ("velocity_error_mean_whole_run", "whole run: mean error (y, z) [m/s]", True),
-          ("velocity_error_peak_whole_run", "whole run: peak abs. error (y, z) [m/s]", True)],
+          ("velocity_error_peak_whole_run", "whole run: peak abs. error (y, z) [m/s]", True),
+          ("object_velocity_error_peak_whole_run",
+           "object (truth), whole run: peak abs. error (y, z) [m/s]", True)],
     "ii": [("angular_velocity_error_mean", "mean error ω_z [rad/s]", False),
+           ("object_angular_velocity_error_mean", "object (truth): mean error ω_z [rad/s]",
+            False),
            ("angular_velocity_error_mean_first_period", "mean error ω_z, first 6 s [rad/s]",
             False),
            ("angular_velocity_error_rms", "RMS error ω_z [rad/s]", False),
            ("angular_velocity_error_peak", "peak abs. error ω_z [rad/s]", False),
+           ("object_angular_velocity_error_peak", "object (truth): peak abs. error ω_z [rad/s]",
+            False),
            ("angular_velocity_error_mean_whole_run", "whole run: mean error ω_z [rad/s]",
             False),
            ("angular_velocity_error_peak_whole_run", "whole run: peak abs. error ω_z [rad/s]",
-            False)],
+            False),
+           ("object_angular_velocity_error_peak_whole_run",
+            "object (truth), whole run: peak abs. error ω_z [rad/s]", False)],
     "iii": [("approach_overshoot", "approach overshoot [m/s]", False),
             ("impact_error_peak", "impact peak abs. error [m/s]", False),
             ("manipulation_error_mean", "manipulation mean abs. error [m/s]", False),
+            ("object_manipulation_error_mean",
+             "object (truth): pads' mean abs. velocity over the object [m/s]", False),
             ("manipulation_error_peak", "manipulation peak abs. error [m/s]", False),
             ("internal_force_mean", "measured squeeze while manipulating, mean [N]", False),
             ("relative_velocity_error_peak_whole_run",
@@ -87,21 +108,46 @@ ROWS = {
              "[s]", False)],
 }
 COMMON_ROWS = [("target_error_m", "target: object vs set point at the end [m]", False),
+               ("target_error_rad", "target: object vs set point at the end [rad]", False),
                ("pad_force_min_held", "smallest pad normal force while held [N]", False),
-               ("pad_contact_lost_s", f"pad below {PAD_MIN_FORCE} N while held, "
+               ("pads_below_two_s", f"fewer than two pads ≥ {PAD_MIN_FORCE} N off the table, "
+                "any moment (no grace time) [s]", False),
+               ("pad_contact_lost_s", f"one pad below {PAD_MIN_FORCE} N while ≥ 2 press, "
                 f"≥ {1000 * PAD_LOSS_MIN_S:.0f} ms at a stretch [s]", False),
-               ("pad_contact_chatter_s", f"pad below {PAD_MIN_FORCE} N for "
+               ("pad_contact_chatter_s", f"one pad below {PAD_MIN_FORCE} N while ≥ 2 press, "
                 f"< {1000 * PAD_LOSS_MIN_S:.0f} ms (chatter, not judged) [s]", False),
-               ("max_object_slip_m", "object slip in the grasp, max [m]", False),
+               ("dip_slip_path_max_m", "slip over a pad within one dip, max [m]", False),
+               ("slip_path_max_m", "slip: path a pad slid over the object while held, max [m]",
+                False),
+               ("slip_net_max_m", "slip: net displacement of the object over a pad, max [m]",
+                False),
+               ("max_object_slip_m", "object vs the grasp frame (controller's estimate), max "
+                "[m]", False),
                ("object_dropped", "object dropped", False)]
 #: The metric whose spread over seeds is tabulated (and the goal it is judged by).
 SPREAD = {"i": [("velocity_error_mean", 1), ("velocity_error_mean", 2),
+                ("object_velocity_error_mean", 1), ("object_velocity_error_mean", 2),
                 ("velocity_error_peak", 1), ("velocity_error_peak", 2),
+                ("object_velocity_error_peak", 1), ("object_velocity_error_peak", 2),
                 ("velocity_error_peak_whole_run", 1), ("velocity_error_peak_whole_run", 2)],
-          "ii": [("angular_velocity_error_mean", None), ("angular_velocity_error_peak", None),
+          "ii": [("angular_velocity_error_mean", None),
+                 ("object_angular_velocity_error_mean", None),
+                 ("angular_velocity_error_peak", None),
+                 ("object_angular_velocity_error_peak", None),
                  ("angular_velocity_error_peak_whole_run", None)],
-          "iii": [("manipulation_error_mean", None), ("manipulation_error_mean_whole_run", None),
-                  ("target_error_m", None)]}
+          "iii": [("manipulation_error_mean", None), ("object_manipulation_error_mean", None),
+                  ("manipulation_error_mean_whole_run", None), ("target_error_m", None)]}
+#: Every goal with its bound, on v_c and on the object's truth: (key, index or None, bound).
+
+
+def goal_items(name: str) -> list[tuple[str, int | None, float]]:
+    out: list[tuple[str, int | None, float]] = []
+    for key, bound in {**GOALS[name], **OBJECT_GOALS[name]}.items():
+        if isinstance(bound, list):
+            out.extend((key, i, b) for i, b in enumerate(bound) if b)
+        else:
+            out.append((key, None, bound))
+    return out
 
 
 # ------------------------------------------------------------------------------ running
@@ -195,12 +241,13 @@ def _paper(name: str, key: str, yz: bool) -> object:
 
 
 def _goal(name: str, key: str, yz: bool) -> str:
-    g = GOALS[name].get(key)
+    g = GOALS[name].get(key, OBJECT_GOALS[name].get(key))
     if key == "velocity_error_peak_start" or key == "velocity_error_peak_end":
         g = GOALS[name].get("velocity_error_peak")
     if g is None:
         return {"object_dropped": "no", "target_error_m": f"≤ {TARGET_TOL_M}",
-                "pad_contact_lost_s": "0"}.get(key, "")
+                "target_error_rad": f"≤ {TARGET_TOL_RAD}", "pad_contact_lost_s": "0",
+                "pads_below_two_s": "0", "slip_path_max_m": f"≤ {SLIP_MAX_M:g}"}.get(key, "")
     return "≤ " + _fmt(_yz(g) if yz else g)
 
 
@@ -250,16 +297,9 @@ def _worst_ratio(name: str, res: dict) -> float:
     """The largest |metric| / goal bound of a run (goals of the paper's window and target)."""
     worst = max(res.get("target_error_m", math.nan) / TARGET_TOL_M,
                 res.get("target_error_rad", math.nan) / TARGET_TOL_RAD)
-    for key, bound in GOALS[name].items():
-        v = res.get(key)
-        if v is None:
-            continue
-        if isinstance(bound, list):
-            for x, b in zip(v, bound, strict=True):
-                if b:
-                    worst = max(worst, abs(x) / b)
-        else:
-            worst = max(worst, abs(v) / bound)
+    for x in _ratios(name, res).values():  # v_c and the object's truth
+        if math.isfinite(x):
+            worst = max(worst, x)
     return worst
 
 
@@ -298,7 +338,10 @@ PARAMS = """## Parameters and where they come from
 | arm kinematics, limits, link masses | `sim/team/lwr.py` | KUKA LWR 4+ figures (DH offsets 0.31/0.40/0.39/0.078 m, ±170°/±120°, 176/100/30 N m); link inertias are solid-cylinder approximations (KUKA publishes none) |
 | reflected rotor inertia | 0.3 … 0.05 kg m² | our estimate for harmonic-drive joints; without it the paper's rotational damping makes the 1 kHz loop unstable on the bare links (see `sim/team/lwr.py`) |
 | joint viscous damping / Coulomb friction (plant) | 0.05 N m s/rad / 0.005 N m | what is left of a torque-controlled LWR joint's friction behind its joint-torque loop; an assumption (no datasheet gives it). The robustness section runs 0.02 and 0.05 N m |
-| joint friction compensation (controller) | 80 % of the plant's Coulomb and viscous values, tanh smoothing 0.002 rad/s; the Coulomb term read from q̇ + q̇_ref, q̇_ref = J^# W v_c^d the joint velocity the cooperative reference asks for | a friction model identified on the robot, as real torque controllers carry; the 20 % error stands for the identification error. Read from the measured q̇ alone it did nothing for a joint held at rest by its dry friction (the mean y error of (i), N = 2 at 0.05 N m: −9.4e-5 with it, −9.6e-5 without); led by the reference it leads the motion out of rest and through its reversals, as a friction feed-forward does (`host/controller/friction.py`) |
+| joint friction compensation (controller) | 80 % of the plant's Coulomb and viscous values, tanh smoothing 0.002 rad/s; the Coulomb term read from q̇_ref + g q̇, q̇_ref = J^# W v_c^d the joint velocity the cooperative reference asks for, g the gate of the measured q̇ (1 while ‖v_c^d‖ > 0, fading to 0 over 0.5 s once the reference stops) | a friction model identified on the robot, as real torque controllers carry; the 20 % error stands for the identification error. Led by the reference it leads the motion out of rest and through its reversals, as a friction feed-forward does; the gate keeps the measured q̇ from kicking a joint that breaks away from rest (the tanh steps from 0 to f̂_c within 2 mrad/s): with integral action on, that kick threw the team 0.8 mm past its set point at 0.05 N m (`host/controller/friction.py`) |
+| online identification of the Coulomb coefficient (controller) | γ = 5 1/s, full rate from \\|q̇_ref\\| = 0.05 rad/s on, f̂_c within 0.8 … 1.5 × the identified value | the adaptive Coulomb compensation (a friction observer of the model's parameter): ḟ̂_c = γ clip(q̇_ref / 0.05, ±1) τ_fb per joint, τ_fb the joint torque of the cooperative feedback; what pushes a joint with its motion throughout is friction the model lacks, inertia and load errors push with and against it in turn. The range is the identification's own uncertainty (−20 % … +50 %); (0.5, 2.0) let joints that barely move drift to its ends and (ii) N = 4 at 0.05 N m missed (peak 0.0188 rad/s on the object) |
+| integral action on the cooperative pose error (controller) | K_I = 1000 N/(m s) ×3, 10 N m/(rad s) ×3; \\|h_c^I\\| ≤ 5 N, 0.5 N m per axis; integrates only while ‖Δp_c‖ ≤ 5 mm and ‖Δθ_c‖ ≤ 0.05 rad; restarted at each latch | the integral part of an industrial arm's Cartesian PID against constant disturbances (the friction the model lacks, the load the feed-forward has not identified): the paper's impedance leaves them at d / k_c, and a static error that differs between the start and the end of a motion is the paper's mean velocity error (at 0.05 N m, (i) N = 2 started its window 1.04 mm off and missed by a factor 3). Routh: K_I < D k / M, the gains keep ≤ 0.3 of it up to N = 8 (K_I = 3000 N/(m s) oscillated at N = 2: peak 0.015 m/s). Bounded and banded so that the impedance the paper asks for holds everywhere else (`host/controller/integral.py`; on in the session too, `Gains`) |
+| relative rotational stiffness κ_r (controller) | 50 N m/rad | the paper gives none (was 15, κ_c's value). Only κ_r holds a point-contact pad's orientation to the object's (its rolling resistance is ≈ 3 mN m), and the formation (13) follows the pads' orientations: at 15 N m/rad a 2 kg object's lift-off pitched the two pads of N = 2 by ±43 mrad against each other and turned the object by 0.052 rad (target missed); 50 N m/rad holds them to ±13 mrad (0.016 rad), damping ratio ≈ 1 with the wrist's rotational inertia and D_r's 5 N m s/rad |
 | pad | sphere, radius 2 cm, 50 g, below the wrist F/T sensor | a soft fingertip pad |
 | pad sliding friction μ | 1.0 (robustness: 0.5) | silicone or polyurethane rubber on a dry hard surface: μ ≈ 0.5–1.2 (rubber friction; e.g. Persson, *Sliding Friction*, 2000) |
 | pad torsional friction | 0.003 m | Hertz contact of the soft pad: a = (3 F R / 4 E*)^(1/3) ≈ 5.5 mm at F = 15 N, R = 2 cm, E ≈ 1 MPa (silicone, ν = 0.5); full-slip torsional moment of a Hertz patch (3π/16) μ a F (K. L. Johnson, *Contact Mechanics*, 1985, Ch. 7) → 3e-3 m × F |
@@ -307,13 +350,98 @@ PARAMS = """## Parameters and where they come from
 | object | 0.2 m box (N ≤ 4) or upright cylinder 0.2 m across and tall (N ≥ 5), 0.5 kg (robustness 0.25–4 kg), friction (1, 0.02, 0.001) against the table | the object–table contact only matters before lift-off; a box has four faces for the pads, a cylinder one normal per pad |
 | held squeeze per pad | 30 N / N (15 N at N = 2, as in the paper) | the two-arm grasp's total shared by the pads: the same margin against the 0.5 kg object's weight for every N, and the turn of (ii) stays free of the squeeze's drag (see "What limits N = 6 and 8") |
 | contact softness | solref 0.005 s, solimp (0.95, 0.99, 1 mm) | MuJoCo's stiff-contact range; a 15 N squeeze indents ≈ 1 mm |
+| the pads' friction rows | an explicit pair per pad and the object, the pad's friction and condim, `solreffriction` 1 ms (two physics steps, MuJoCo's stability limit) | MuJoCo holds a sticking contact only by a velocity feedback of rate b = 2 / (d_max τ) on the slip, and drops the J̇ q̇ of a moving arm's contact point from it, so that a sticking pad slides at J̇ q̇ / b: 40–55 µm/s while the team moves in (i) at τ = 5 ms, 8 µm/s at 1 ms (see "The creep") |
+| MuJoCo noslip solver | 10 iterations | a second pass over every friction row without the soft constraint's regularisation: a pad inside its friction cone no longer creeps under the object's weight (68 µm/s at rest before, N = 2, 0.5 kg), and a joint's Coulomb friction now holds it at rest (stiction) instead of letting it creep (0.19 mrad/s at 60 % of the friction torque before) |
+| slip bound (judge, part of the drop rule) | 1 mm per pad and run: the path ∫ \\|v_slip\\| dt of the pad over the object at the contact | below the tangential displacement a soft pad takes elastically before it slides as a whole: Mindlin's partial slip of a Hertz contact, δ = 3 μ P / (16 G a) with G = E / 3 ≈ 0.33 MPa: 1.5 mm at 15 N (a = 5.5 mm), 0.6 mm at 3.75 N (K. L. Johnson, *Contact Mechanics*, 1985, Ch. 7); more is gross slip. MuJoCo's friction has no tangential elasticity, so what the judge sees is slip |
+| contact rule (judge) | fewer than two pads ≥ 0.5 N off the table: a failure at once; one pad below 0.5 N while ≥ 2 press: lost contact from 10 ms at a stretch on | one pad cannot hold an object by friction, so no dip below two pads is chatter. A single pad that dips while at least two others press leaves the object held by them; the dips at N = 8 are 1–4 ms at lift-off and at the impact of (iii), the pad's load passing through zero while its neighbours take it, and the object slid at most a few µm over any pad during them (`dip_slip_path_max_m` in the tables) |
+| procedure: settles, lift-off | settle 3 s after the grasp, after the prelude and after the load freeze (was 1.5 s); the prelude lifts the first 5 mm in 1.5 s and holds 1 s before the rest of the move | the team's slow relaxation after a move (≈ 3 s at N = 2) was still under way when the window started (−115 µm/s in y): the window's mean error measured it (1.5e-5 m/s of the 2.3e-5 goal). The slow first lift lets the pads take a heavy object's weight from the table before it moves sideways: at 2 kg the lift and the y move together dragged its lower edge over the table, and it bounced there with fewer than two pads pressing in 13–21 dips of 1–4 ms |
 | wrist F/T noise (experiments) | white 1.0 N / 0.05 N m per axis, constant bias 1σ 2.0 N / 0.1 N m per arm, seeded | the paper's h^m is the LWR's external-wrench estimate from its joint torques (Sec. IV-A). An assumption: no datasheet figure for that estimate's noise was at hand, so 1 N (and a 2 N bias) is our estimate of its order, deliberately pessimistic; a dedicated wrist F/T sensor would be one to two orders of magnitude better. The (iv) session keeps `SensorNoise()` (0.1 N, 0.05 N bias) |
-| controller gains | D_c = diag(200,200,200,5,5,5), k_c = 500, κ_c = 15, D_r = diag(300,300,300,5,5,5), k_r = 500 | the paper (Sec. IV-A); κ_r = 15, k_ns = 10 are the controller's defaults where the paper is silent |
+| controller gains | D_c = diag(200,200,200,5,5,5), k_c = 500, κ_c = 15, D_r = diag(300,300,300,5,5,5), k_r = 500 | the paper (Sec. IV-A); κ_r = 50 (above), k_ns = 10 are the controller's defaults where the paper is silent |
 """  # noqa: E501 - one markdown table row per line
 
 
 #: Measured while building this (seed 0, one change against the defaults each); kept as text
 #: because re-running them is beyond a regeneration's CPU budget.
+NOTES_CREEP = """## The creep: why the object moved in every grasp, and the contact model that holds it
+
+![creep](figures/creep.png)
+
+Measured while building this ((i), N = 2, seed 0, 0.5 kg, the controller before these
+changes; the sliding of each pad's material point over the object's at their contact,
+`MujocoTeam.pad_contact_motion`, evaluation only):
+
+| contact model | slip at rest (object's weight only) | slip while the team moves along y | object over the pads in the 16 s window |
+|---|---|---|---|
+| before: geoms' solref (τ = 5 ms), no noslip | 68 µm/s, down | the rest rate −40 … −55 µm/s (up) | 779 µm down; object mean z error −5.0e-5 m/s |
+| impratio 100 (was 10) | 7 µm/s | −40 … −55 µm/s | 206 µm up |
+| solimp (0.99, 0.999) on the pads | 13 µm/s | −40 … −55 µm/s | 106 µm up |
+| noslip, 10 iterations (50, or a tolerance of 1e-12: the same) | 0 | −40 … −55 µm/s | 319 µm up; mean z +1.9e-5 |
+| noslip, pads without rolling friction (condim 4), or a 0.25 ms step | 0 | the same | the same |
+| friction rows τ = 1 ms | 14 µm/s | −8 … −10 µm/s | 135 µm down |
+| **friction rows τ = 1 ms and noslip (now)** | **0** | **−8 … −10 µm/s** | **71 µm up; mean z +1.4e-6** |
+
+Two causes, both of MuJoCo's soft contacts, not of the controller (its v_c, the pads' own
+motion, could not see either):
+
+- **At rest, the friction's regularisation.** A soft friction row obeys a = −b v − R f, so a
+  steady tangential load f (a pad carrying half the object's weight) makes it slide at
+  R f / b: 68 µm/s at 0.5 kg, four times that at 2 kg. Stiffer friction (impratio) shrinks
+  it; the noslip solver, a second pass over every friction row with R = 0, removes it.
+- **In motion, the J̇ q̇ of the arm.** MuJoCo solves its constraints at the acceleration level
+  without the velocity-product term J̇ q̇ of the contact point's Jacobian (it leaves the drift
+  to the velocity feedback −b v). A pad carried by a moving arm has J̇ q̇ ≈ 0.02 m/s² at the
+  team's 0.07 m/s (measured: the constraint velocity gains 9 µm/s from the change of J in
+  every 0.5 ms step, and the feedback takes 20 % of it out), so a sticking pad slides at
+  J̇ q̇ / b = 44 µm/s with b = 2 / (d_max τ) = 400 1/s. It does not depend on the step, the
+  noslip solver or condim (it is the same in all rows above with τ = 5 ms); only b does. With
+  the friction rows' τ at two physics steps (1 ms, the least MuJoCo keeps stable;
+  `solreffriction` of an explicit pad–object pair, the normal softness unchanged) b is five
+  times larger and so is the slip smaller.
+
+The judge reads this slip directly: a pad that slides more than 1 mm over the object in a run
+fails the drop rule (the slip bound in the parameters). Before, every run at N = 2 and 3 did
+(1.06–2.85 mm), after none does. With the object's true velocity in the paper's metrics, the
+creep showed as a mean error: (i) N = 2 z −5.0e-5 m/s (the controller's v_c: −3.6e-6), (i)
+N = 3 y −6.3 … −7.8e-5 m/s, three times the goal (the box's faces meet three pads off their
+normals, and those pads slid 2.8 mm). Noslip also makes the joints' Coulomb friction hold a
+joint at rest (MuJoCo's frictionloss rows are friction rows too), which is what a joint's dry
+friction does; the controller additions below are what it then takes.
+"""  # noqa: E501 - one markdown table row per line
+
+NOTES_ADDITIONS = """## The controller additions and what they meet
+
+Each is in the control layer (`host/controller/`), tested against its invariants (the
+integral adds exactly −K_I ∫ e_c dt to h_c and stays within its bound; a constant 2 N push
+leaves d / k_c = 4 mm under the paper's impedance and less than 2 % of it with the integral;
+the identification's rate is the finite difference of its update and it moves an unknown
+Coulomb friction's estimate towards the truth), and runs in the one control tick both the
+experiments and the teleoperation session use:
+
+- **Integral action on the cooperative pose error** (`host.controller.integral`, in `Gains`:
+  on in the session as well). What it meets: the static error a joint's dry friction leaves
+  after a move. At 0.05 N m per joint (i) N = 2 started its window 1.04 mm off the set point
+  and ended it 0.12 mm off: mean y error −7.3e-5 m/s; with it, both ends are within a few
+  tenths of a millimetre of each other.
+- **The measured q̇ in the friction feed-forward only while the reference moves** and **the
+  Coulomb coefficient identified online** (`host.controller.friction`; used by the
+  experiments, which carry a friction model; the session has none, as before). The gate
+  removes the breakaway kick that made the integral hunt; the identification learns the
+  friction the model lacks: at 0.05 N m, (ii) N = 4 lagged the first reversals by half the
+  commanded rate (peak 0.026 rad/s) with the model at 80 %, and meets its goals once the
+  model learns (see the robustness table).
+- **κ_r = 50 N m/rad** (in `Gains`: the session's as well): it holds the pads' orientations
+  against a heavy object's lift-off (2 kg, (ii), N = 2: target 0.052 → 0.016 rad).
+- **The procedure**: 3 s settles and a slow first 5 mm of lift. Not a controller change; the
+  paper's window is unchanged.
+- **A squeeze adapted to the load was not what it took**: 25 N per pad instead of 15 N (a
+  governor's answer to a 2 kg load) cleared (i)'s dips at 2 kg but made (ii) worse (target
+  0.057 rad, object mean ω −9.5e-4 rad/s: the squeeze drags the turn, as at large N), so the
+  squeeze stays 30 N / N.
+- **(iv)**: the scripted operator waits for its squeeze to settle before it lifts (within 1 N
+  of its 12 N target for 0.5 s, at most 4 s longer than the planned close;
+  `host.operators.scripted`).
+"""
+
 NOTES_LARGE_N = """## What limits N = 6 and 8
 
 - **(ii): the squeeze per pad.** With 15 N on every pad (the two-arm grasp's squeeze), (ii)
@@ -346,20 +474,19 @@ NOTES_LARGE_N = """## What limits N = 6 and 8
   after the impact window (0.2 s after the latch, the interval the paper's goal judges as the
   impact); the bounce is reported apart, as `pad_contact_lost_impact_s` (0.045 s at N = 8,
   seed 0), and is not a failure.
-- **Joint friction of 0.05 N m (ten times the default) is where the friction model stops.**
-  Read from the measured joint velocity, the compensation did nothing for a joint held at
-  rest by its dry friction (the mean y error of (i) at N = 2: −9.4e-5 m/s with it, −9.6e-5
-  without); led by the reference's joint velocity (`host/controller/friction.py`) it gives
-  −6.9e-5 there, and (ii) at N = 2 now meets its goals (peak 0.023 → 0.016 rad/s). (i) at
-  N = 2 and 4 (mean y) and (ii) at N = 4 (peak 0.025) still miss. With the model exact (100 %
-  of the plant's friction instead of 80 %) (i) N = 2 gives −3.3e-5 (bound 2.3e-5) and (ii)
-  N = 4 a peak of 0.0036 (met): the part of the friction the model does not know is what
-  stops them. Integral action on the task error, or a disturbance observer, was not tried.
-- **Heavy objects at N = 2: the object turns about the line through the two contacts.** Two
-  point contacts hold the object about that line only by their torsional friction
-  (3e-3 m × 15 N ≈ 0.045 N m per pad), so from ≈ 2 kg on the lift turns the object by more
-  than the target's 0.05 rad (see the heavy-object table); a larger squeeze, a wider pad or a
-  third arm is what holds it.
+- **Joint friction of 0.05 N m (ten times the default).** Read from the measured joint velocity
+  alone, the compensation did nothing for a joint held at rest by its dry friction; led by the
+  reference it left (i) N = 2 and 4 (mean y) and (ii) N = 4 (peak 0.025 rad/s) missing, and the
+  part of the friction the model does not know was what stopped them (with the model exact,
+  (ii) N = 4 peaked at 0.0036). With the integral action, the gate and the online
+  identification (above) all four meet their goals, on v_c and on the object (robustness
+  table).
+- **Heavy objects at N = 2.** Two point contacts hold the object about the line through
+  them only by their torsional friction (3e-3 m × 15 N ≈ 0.045 N m per pad) and the pads'
+  orientations only by κ_r: at 2 kg the lift-off pitched the pads against each other and the
+  formation, which follows the pads' orientations, turned the object by 0.052 rad in (ii)
+  (κ_r = 15; 0.016 rad at κ_r = 50). The heavy-object table shows where the default squeeze
+  stops; a larger squeeze, a wider pad or a third arm is what holds more.
 """
 
 
@@ -471,8 +598,174 @@ def _heavy_table(heavy: dict) -> list[str]:
     return L
 
 
+def _ratios(name: str, res: dict) -> dict[str, float]:
+    """|metric| / bound of every goal of a run, on v_c and on the object's truth (label →
+    ratio; NaN where the run lacks the metric)."""
+    out = {}
+    for key, idx, bound in goal_items(name):
+        v = res.get(key)
+        x = math.nan if v is None else abs(float(v[idx] if idx is not None else v))
+        out[key + (f" [{'xyz'[idx]}]" if idx is not None else "")] = x / bound
+    return out
+
+
+def _margin_tables(spread: dict) -> list[str]:
+    """Every goal, on v_c and on the object's true motion: the worst |metric| / bound over
+    the seeds run, per N; ≤ 1 − MARGIN keeps the margin asked for."""
+    lim = 1.0 - MARGIN
+    L = ["## Margins on the paper's goals, on v_c and on the object's true motion\n",
+         f"The worst |metric| / bound over the seeds run (0–4) for every goal, on the "
+         f"controller's v_c and on the object's true velocity (the simulator's, evaluation "
+         f"only). The runs are to keep a margin of {100 * MARGIN:.0f} %: a ratio above "
+         f"{lim:.2f} is marked **short**, above 1 **missed**.\n"]
+    for name in NAMES:
+        ns = sorted(spread.get(name, {}))
+        if not ns:
+            continue
+        L.append(f"{TITLES[name]}:\n")
+        L.append("| goal | " + " | ".join(f"N = {n}" for n in ns) + " |")
+        L.append("|---|" + "---|" * len(ns))
+        labels = list(_ratios(name, spread[name][ns[0]][0]))
+        for lab in labels:
+            cells = []
+            for n in ns:
+                w = max((_ratios(name, r).get(lab, math.nan) for r in spread[name][n]),
+                        default=math.nan)
+                tag = "" if not math.isfinite(w) or w <= lim else (
+                    " **short**" if w <= 1.0 else " **missed**")
+                cells.append(f"{w:.2f}{tag}" if math.isfinite(w) else "—")
+            L.append(f"| {lab} | " + " | ".join(cells) + " |")
+        L.append("")
+    return L
+
+
+def _load_before() -> dict:
+    return json.loads(BEFORE.read_text())["runs"] if BEFORE.exists() else {}
+
+
+def _before_after_tables(spread: dict, rob: list, two_kg: dict) -> list[str]:
+    """Today's runs against the same runs before the changes (``BEFORE``)."""
+    before = _load_before()
+    if not before:
+        return []
+    L = ["## Before and after\n",
+         "The same runs before the changes of this section's parameters (the contact model, "
+         "the controller additions, the procedure), judged by today's judge (the ground-truth "
+         "goals, the two-pad rule, the slip criterion): `docs/figures/before.json`, measured "
+         "once (that code is gone). Per experiment and N, over the seeds both have: the runs "
+         "that passed every check, the worst |metric| / bound on v_c and on the object's "
+         "truth, and the largest path a pad slid over the object.\n",
+         "| experiment | N | seeds | passed before | passed after | worst v_c ratio before "
+         "→ after | worst truth ratio before → after | slip path max before → after [mm] |",
+         "|---|---|---|---|---|---|---|---|"]
+
+    def worst(name: str, rs: list[dict], prefix: bool) -> float:
+        vals = [x for r in rs for k, x in _ratios(name, r).items()
+                if k.startswith("object_") == prefix and math.isfinite(x)]
+        return max(vals, default=math.nan)
+
+    for name in NAMES:
+        for n, after in sorted(spread.get(name, {}).items()):
+            pairs = [(before.get(f"{name}_n{n}_s{r['seed']}"), r) for r in after]
+            pairs = [(b, a) for b, a in pairs if b is not None]
+            if not pairs:
+                continue
+            bs, as_ = [b for b, _ in pairs], [a for _, a in pairs]
+            seeds = sorted(a["seed"] for a in as_)
+            L.append(f"| ({name}) | {n} | {seeds[0]}–{seeds[-1]} | "
+                     f"{sum(b['ok'] for b in bs)} of {len(bs)} | "
+                     f"{sum(a['ok'] for a in as_)} of {len(as_)} | "
+                     f"{worst(name, bs, False):.2f} → {worst(name, as_, False):.2f} | "
+                     f"{worst(name, bs, True):.2f} → {worst(name, as_, True):.2f} | "
+                     f"{1e3 * max(b['slip_path_max_m'] for b in bs):.2f} → "
+                     f"{1e3 * max(a['slip_path_max_m'] for a in as_):.2f} |")
+    L.append("")
+    rows = [(f"joint friction 0.05 N m, N = {n}", name, f"{name}_n{n}_s0_f05", res.get(name))
+            for _g, lab, n, res in rob if lab == f"0.05 N m, N = {n}" for name in NAMES]
+    rows += [(f"object mass 2 kg, N = 2, seed {s_}", name, f"{name}_n2_s{s_}_m2", r)
+             for (name, s_), r in sorted(two_kg.items())]
+    if rows:
+        L.append("| run | experiment | before | after |")
+        L.append("|---|---|---|---|")
+        for lab, name, key, r in rows:
+            b = before.get(key)
+            if b is None or r is None:
+                continue
+            L.append(f"| {lab} | ({name}) | {_verdict(b)} | {_verdict(r)} |")
+        L.append("")
+    return L
+
+
+def _verdict(r: dict) -> str:
+    return "ok" if r["ok"] else "**FAILED**: " + "; ".join(r["failures"])
+
+
+def _two_kg_table(two_kg: dict) -> list[str]:
+    if not two_kg:
+        return []
+    L = ["## A 2 kg object at N = 2: the two-pad rule and the slip\n",
+         f"(i) and (ii), seeds 0–4, judged with no grace time below two pads and the slip "
+         f"criterion (no pad may slide more than {1e3 * SLIP_MAX_M:g} mm over the object).\n",
+         "| experiment | seed | below two pads [s] | dips | slip path max [m] | slip in a "
+         "dip, max [m] | target [m, rad] | verdict |", "|---|---|---|---|---|---|---|---|"]
+    for (name, seed), r in sorted(two_kg.items()):
+        L.append(f"| ({name}) | {seed} | {_fmt(r.get('pads_below_two_s'))} | "
+                 f"{r.get('pads_below_two_dips')} | {_fmt(r.get('slip_path_max_m'))} | "
+                 f"{_fmt(r.get('dip_slip_path_max_m'))} | {_fmt(r['target_error_m'])}, "
+                 f"{_fmt(r['target_error_rad'])} | {_verdict(r)} |")
+    L.append("")
+    return L
+
+
+def creep_series(cfg: ExperimentConfig) -> dict:
+    """The grasp's slip over time of one run (cached): t [s], the path the worst pad slid
+    over the object ∫ |v_slip| dt [m], and the object's vertical position against the
+    cooperative set point's, ∫ (v_obj,z − v_c,z^d) dt [m], from the grasp on."""
+    CACHE.mkdir(parents=True, exist_ok=True)
+    path = CACHE / f"creep_{cfg.name}_n{cfg.n_robots}_{_key(cfg)}.npz"
+    if path.exists():
+        with np.load(path) as d:
+            return {k: d[k] for k in d.files}
+    s = run_experiment(cfg)["_series"]
+    held = s["held"].astype(bool)
+    dt = 1e-3
+    slip = np.linalg.norm(s["pad_slip_v"][held], axis=2)  # (T, N)
+    out = {"t": s["t"][held], "slip_path": np.max(np.cumsum(slip, axis=0) * dt, axis=1),
+           "obj_z": np.cumsum(s["v_obj"][held, 2] - s["v_c_d"][held, 2]) * dt}
+    np.savez_compressed(path, **out)
+    return out
+
+
+def figure_creep(path: Path) -> Path:
+    """The creep: (i), N = 2, seed 0, 0.5 kg and 2 kg, the contact model before and after
+    (today's controller and procedure on both)."""
+    fig, ax = plt.subplots(1, 2, figsize=(12, 3.8))
+    for mass, ls in ((0.5, "-"), (2.0, "--")):
+        for label, opts, color in (("before: soft friction rows, no noslip", OLD_CONTACT, "C3"),
+                                   ("after: friction rows τ = 1 ms, noslip", (), "C0")):
+            cfg = replace(ExperimentConfig(name="i", n_robots=2, seed=0, object_mass=mass),
+                          scene_options=opts)
+            d = creep_series(cfg)
+            ax[0].plot(d["t"], 1e3 * d["slip_path"], ls, color=color,
+                       label=f"{label}, {mass:g} kg")
+            ax[1].plot(d["t"], 1e3 * d["obj_z"], ls, color=color, label=f"{label}, {mass:g} kg")
+    ax[0].axhline(1e3 * SLIP_MAX_M, color="k", lw=0.8, ls=":", label="slip bound")
+    ax[0].set_ylabel("path the worst pad slid over the object [mm]")
+    ax[1].set_ylabel("object z vs the set point's, since the grasp [mm]")
+    for a in ax:
+        a.axvline(0.0, color="k", lw=0.6)
+        a.set_xlabel("t [s] (0: start of the paper's window; before it the lift and settles)")
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    fig.suptitle("The creep of the grasp: experiment (i), N = 2, seed 0")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
-                   rob: list, heavy: dict | None = None) -> Path:
+                   rob: list, heavy: dict | None = None, two_kg: dict | None = None) -> Path:
     L: list[str] = []
     L.append("# The paper's experiments (i)–(iii), reproduced in simulation\n")
     L.append("Generated by `.venv/bin/python scripts/run_experiments.py` (`make experiments`). "
@@ -496,7 +789,9 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
         "object's load fed forward from the measured wrench, h_ff = −LP(h_c^m) (2 Hz, "
         "`host.controller.grasp.LoadCompensation`), frozen before the paper's window in (i) "
         "and (ii) so that sensor noise adds no velocity error there; in (iii) it follows the "
-        "lift.\n")
+        "lift; integral action on the cooperative pose error, bounded "
+        "(`host.controller.integral`); the friction model's Coulomb coefficient identified "
+        "online (see \"The controller additions\").\n")
     L.append("## Procedure\n")
     L.append(
         "- (i), (ii): latch the grasp frame with the pads 1 cm from the object; tare the wrist "
@@ -506,10 +801,11 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
         "squeeze of F = 30 N / N per pad (15 N at N = 2, 3.75 N at N = 8: see below) with "
         "the moment preload for N ≥ 3 "
         "(`host.controller.grasp.squeeze_set_point`; the teleoperation session uses the same "
-        "preload from the measured squeeze, `MomentPreload`); settle 1.5 s — the grasp is "
-        "made; a minimum-jerk cooperative move lifts the object 5 cm and, for (i), moves it "
-        "−0.178 m in y; settle 1.5 s, freeze the load estimate, settle 1.5 s; then the paper's "
-        "profile.\n"
+        "preload from the measured squeeze, `MomentPreload`); settle 3 s — the grasp is "
+        "made; the prelude (minimum-jerk cooperative moves) lifts the object by its first 5 mm "
+        "in 1.5 s and holds 1 s (the pads take the weight from the table), then lifts it to "
+        "5 cm and, for (i), moves it −0.178 m in y in 2.5 s; settle 3 s, freeze the load "
+        "estimate, settle 3 s; then the paper's profile.\n"
         "- (iii): pads 5 cm from the object; tare; every end effector approaches at 0.05 m/s "
         "along its normal, a pad that feels contact waiting for the others, then all until "
         "the largest filtered squeeze reaches 2 F (the paper's 30 N at N = 2); then a fixed "
@@ -518,18 +814,26 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
         "holds the grasp while the cooperative subtask lifts the object by 0.178 m in 4 s and "
         "holds it (5 s in all).\n"
         f"- Judged per run (`failures` in its JSON, `FAILED:` lines on stderr): a drop (the "
-        f"object slips > 3 cm in the grasp, a pad below {PAD_MIN_FORCE} N for > 50 ms while "
-        f"the object is off the table, or it falls); any pad below {PAD_MIN_FORCE} N for "
-        f"≥ {1000 * PAD_LOSS_MIN_S:.0f} ms at a stretch while the object is held off the "
-        f"table (shorter dips are contact chatter at a change of load, 1–4 ms at lift-off "
-        f"at N = 8, reported as `pad_contact_chatter_s`; for (iii) after the impact window: "
-        f"the bounce "
-        f"at the impact is reported as `pad_contact_lost_impact_s`); the target (the "
+        f"object moves > 3 cm from the grasp frame, fewer than two pads at {PAD_MIN_FORCE} N "
+        f"for > 50 ms while the object is off the table, a pad slides more than "
+        f"{1e3 * SLIP_MAX_M:g} mm over the object in the run (the slip criterion: the pad's "
+        f"material point against the object's at their contact, MuJoCo's), or it falls); "
+        f"fewer than two pads at {PAD_MIN_FORCE} N while the object is off the table at any "
+        f"moment, with no grace time (`pads_below_two_s`; one pad cannot hold an object by "
+        f"friction); a single pad below {PAD_MIN_FORCE} N while at least two others press "
+        f"for ≥ {1000 * PAD_LOSS_MIN_S:.0f} ms at a stretch (shorter dips are contact chatter "
+        f"at a change of load, 1–4 ms at lift-off at N = 8, reported as "
+        f"`pad_contact_chatter_s` with the slip during every dip, `dip_slip_path_max_m`; for "
+        f"(iii) after the impact window: the bounce at the impact is reported as "
+        f"`pad_contact_lost_impact_s`); the target (the "
         f"object's displacement since the "
         f"grasp against the cooperative set point's, ≤ {TARGET_TOL_M} m and "
         f"≤ {TARGET_TOL_RAD} rad); a contact detected before any pad touched; the pads' mean "
         f"normal force within ±{100 * SQUEEZE_TOL:.0f} % of the set point F and every pad "
-        f"≥ {PAD_SHARE_MIN:.2f} of the mean; the paper's goals on the paper's window. The "
+        f"≥ {PAD_SHARE_MIN:.2f} of the mean; the paper's goals on the paper's window, on "
+        f"the controller's v_c and on the object's true velocity (the simulator's, "
+        f"`object_*`; for (iii) each pad's velocity relative to the object at their "
+        f"contact). The "
         "contact forces are MuJoCo's, taken after each physics step's constraint solve "
         "(`tests/sim/test_contact_forces.py` checks them against the object's momentum "
         "balance).\n")
@@ -552,10 +856,15 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
     L.append("Wall times are those of a machine shared with other work (2 cores, load ≈ 4–8 "
              "while these ran): several times longer than on an idle core.\n")
     L.extend(_tables(results, robots))
+    L.extend(_margin_tables(spread))
+    L.extend(_before_after_tables(spread, rob, two_kg or {}))
+    L.append(NOTES_CREEP)
     L.extend(_spread_tables(spread))
     L.extend(_robustness_tables(rob))
+    L.extend(_two_kg_table(two_kg or {}))
     if heavy:
         L.extend(_heavy_table(heavy))
+    L.append(NOTES_ADDITIONS)
     L.append(NOTES_LARGE_N)
     L.append("## Where we differ from the paper\n")
     L.append(
@@ -591,7 +900,7 @@ def _seeds(spec: str) -> list[int]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", default="2,3,4,6,8", help="N values of the matrix (seed 0)")
-    ap.add_argument("--seeds", default="0-9", help="seeds of the spread, e.g. 0-9 or 0,1,2")
+    ap.add_argument("--seeds", default="0-4", help="seeds of the spread, e.g. 0-4 or 0,1,2")
     ap.add_argument("--seed-robots", default="2,3,4,6,8", help="N values of the spread")
     ap.add_argument("--no-robustness", action="store_true")
     ap.add_argument("--out", type=Path, default=ROOT / "docs")
@@ -651,6 +960,15 @@ def main(argv: list[str] | None = None) -> int:
                     res[name] = r
             rob.append((group, lab, n, res))
         figure_robustness(rob, figs / "robustness.png")
+    two_kg: dict = {}
+    if not args.no_robustness:  # the two-pad rule and the slip at 2 kg, N = 2, five seeds
+        for name in ("i", "ii"):
+            for s_ in seeds:
+                r = get(ExperimentConfig(name=name, n_robots=2, seed=s_, object_mass=2.0))
+                if r is not None:
+                    two_kg[(name, s_)] = r
+        if not args.markdown_only:
+            figure_creep(figs / "creep.png")
         (figs / "robustness.json").write_text(json.dumps(
             [{"group": g, "variant": lab, "n_robots": n,
               **{k: {"ok": r["ok"], "failures": r["failures"]} for k, r in res.items()}}
@@ -663,7 +981,7 @@ def main(argv: list[str] | None = None) -> int:
             {name: {str(n): [{"seed": r["seed"], "ok": r["ok"],
                               **{k: r.get(k) for k, _ in SPREAD[name]}} for r in vals]
                     for n, vals in d.items()} for name, d in spread.items()}, indent=2) + "\n")
-    path = write_markdown(args.out, results, robots, spread, rob, heavy)
+    path = write_markdown(args.out, results, robots, spread, rob, heavy, two_kg)
     print(f"wrote {path} and {figs}/", file=sys.stderr)
     bad = [(k, r["failures"]) for k, r in results.items() if not r["ok"]]
     for (name, n), f in bad:
