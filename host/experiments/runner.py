@@ -125,12 +125,14 @@ class _Run:
         self.team = open_team(MujocoTeamConfig(
             scene=SceneConfig(n_robots=cfg.n_robots, object_mass=cfg.object_mass,
                               timestep=cfg.timestep, gap=gap, arm=cfg.arm,
-                              object_shape=cfg.object_shape),
+                              object_shape=cfg.object_shape, **dict(cfg.scene_options)),
             control_dt=1e-3, noise=noise, seed=cfg.seed))
         self.dt = self.team.dt
         fi = cfg.friction_identified
         self.ctl = TeamController(cfg.n_robots, cfg.gains, FrictionCompensation(
-            coulomb=fi * cfg.arm.frictionloss, viscous=fi * cfg.arm.damping))
+            coulomb=fi * cfg.arm.frictionloss, viscous=fi * cfg.arm.damping,
+            measured=cfg.friction_measured, adapt_rate=cfg.friction_adapt_rate,
+            adapt_range=cfg.friction_adapt_range))
         obs = self.team.observe()
         self.ref0 = self.ctl.latch(obs)
         self.load = LoadCompensation(cfg.load_cutoff_hz) if cfg.load_compensation else None
@@ -234,6 +236,7 @@ class _Run:
         """One sample (absolute sim time; shifted to the paper's window at the end)."""
         out, ref = self._out(), self.integ.reference
         p_o, _ = self.team.object_pose()
+        slip, rate = self.team.pad_contact_motion()  # evaluation only
         self.rec.add(
             t=self.obs.t, phase=phase, held=held,
             v_c=out.v_c, v_c_d=ref.v_c_d, v_r=self.v_r_pair(), e_c=out.e_c,
@@ -242,6 +245,7 @@ class _Run:
             squeeze=float(np.mean(self.sensed)), pad_force=self.team.pad_contact_forces(),
             obj_z=p_o[2], obj_offset=self.object_offset(),
             on_support=self.team.object_on_support(), v_obj=self.team.object_velocity(),
+            pad_slip_v=slip, pad_normal_rate=rate,
             margin=self.limits.margin(self.obs.q),
         )
 
@@ -355,14 +359,22 @@ def _prelude(run: _Run, delta_p: np.ndarray) -> None:
     load compensation identifies the object's load from the lift on and is frozen before the
     paper's window."""
     cfg = run.cfg
-    t0 = run.obs.t
     if run.load is not None:
         run.load.arm()
-    while run.obs.t - t0 < cfg.prelude:
-        v, a = min_jerk(run.obs.t - t0, cfg.prelude, delta_p)
-        vc, ac = np.zeros(6), np.zeros(6)
-        vc[:3], ac[:3] = v, a
-        run.tick(v_c_d=vc, dv_c_d=ac)
+    lift0 = np.array([0.0, 0.0, min(cfg.liftoff, float(delta_p[2]))])
+    for delta, duration, hold in ((lift0, cfg.liftoff_time, cfg.liftoff_hold),
+                                  (delta_p - lift0, cfg.prelude, 0.0)):
+        if duration <= 0 or not np.any(delta):
+            continue
+        t0 = run.obs.t
+        while run.obs.t - t0 < duration:
+            v, a = min_jerk(run.obs.t - t0, duration, delta)
+            vc, ac = np.zeros(6), np.zeros(6)
+            vc[:3], ac[:3] = v, a
+            run.tick(v_c_d=vc, dv_c_d=ac)
+        t1 = run.obs.t
+        while run.obs.t - t1 < hold:
+            run.tick(v_c_d=np.zeros(6))
     t1 = run.obs.t
     while run.obs.t - t1 < cfg.settle:
         run.tick(v_c_d=np.zeros(6))
