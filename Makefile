@@ -7,7 +7,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test env lint experiments wiring wiring-check lock clean sshd deploy pi-check mcap-node browser
+.PHONY: demo test env lint experiments wiring wiring-check lock clean sshd deploy pi-check mcap-node browser ros2-env
 
 # openssh-server for hil_tests/test_deploy_ssh.py (the test starts its own sshd on 127.0.0.1).
 # Installed only by `make test`, only when missing and only as root; `make demo` never needs it.
@@ -24,7 +24,7 @@ env: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/thimble-host demo
 
-test: $(STAMP) sshd mcap-node browser
+test: $(STAMP) sshd mcap-node browser ros2-env
 	$(PY) -m pytest
 
 # Debian's Chromium (headless) and Tesseract OCR for tests/test_live_view.py, which opens the
@@ -62,6 +62,21 @@ $(MCAP_NODE_STAMP): $(MCAP_NODE)/package.json $(MCAP_NODE)/package-lock.json
 	touch node_modules/@mcap/support/package.json
 
 mcap-node: $(MCAP_NODE_STAMP)
+
+# The ROS 2 node's own venv (docs/ros2.md): rclpy, Fast DDS and the message packages, ROS 2
+# Kilted wheels from PyPI, at the exact versions of requirements-ros2.lock (complete, so
+# installed without resolving). `run|demo --ros2`, `thimble-host ros2 ...` and
+# `--operator ros2:...` run their ROS 2 node with this venv's python when the project's own
+# has no rclpy; tests/ros2 use it. Only `make test` and `make ros2-env` install it.
+ROS2_VENV := .venv-ros2
+ROS2_STAMP := $(ROS2_VENV)/.installed
+$(ROS2_STAMP): requirements-ros2.lock
+	test -x $(ROS2_VENV)/bin/python || $(PYTHON) -m venv $(ROS2_VENV)
+	$(ROS2_VENV)/bin/python -m pip install --quiet --disable-pip-version-check --no-deps \
+	  -r requirements-ros2.lock
+	touch $(ROS2_STAMP)
+
+ros2-env: $(ROS2_STAMP)
 
 # Debian's openssh-server at a pinned version (falls back to the candidate, loudly, when the
 # archive no longer has the pin). policy-rc.d answering 101 keeps apt from starting an sshd on
@@ -117,7 +132,7 @@ lock:
 	mv requirements.lock.new requirements.lock
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) $(ROS2_VENV) out .pytest_cache
 
 # the one-Pi service on arm64 Debian Bookworm (debootstrap + qemu-user-static/binfmt, root file
 # system cached per machine in /var/cache/pi-thimble/pi-check, or ~/.cache/pi-thimble as a user),

@@ -19,12 +19,13 @@ from typing import Any
 
 from pi_thimble.errors import ConfigError
 
-from host.cli.common import add_view_arguments, check_robots, open_view, output_dir
+from host.cli.common import add_view_arguments, check_robots, open_view, output_dir, positive
 from host.controller.rendering import add_rendering_arguments, check_finger_stiffness
 from host.experiments.iv import PickPlaceConfig, PickPlaceHooks, run_pick_and_place
 from host.experiments.latency_report import format_stages
 from host.experiments.outcome import clean
 from host.session.loop import Progress
+from host.ros2.options import add_ros2_arguments, check_domain, tap_factory
 from host.session.runner import recording_failure
 
 
@@ -43,7 +44,11 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     add_rendering_arguments(p)
     p.add_argument("--json", action="store_true",
                    help="print the metrics and the session summary as one JSON object")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop the session after S seconds (default: when the pick and place "
+                   "is done)")
     add_view_arguments(p)
+    add_ros2_arguments(p)
     p.set_defaults(func=run)
     return p
 
@@ -111,6 +116,8 @@ def summary_table(m: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     check_robots(args.robots)
+    positive("--duration", args.duration, unit="s")
+    check_domain(args.ros_domain_id)
     if check_finger_stiffness(getattr(args, "finger_stiffness", None)):
         raise ConfigError("--finger-stiffness", args.finger_stiffness, "50..10000 N/m")
     # resolved once, here: everything below gets the absolute folder
@@ -126,9 +133,11 @@ def run(args: argparse.Namespace) -> int:
             PickPlaceConfig(n_robots=args.robots, out_dir=out, seed=args.seed, stem="demo",
                             services_dir=out / "devices",
                             finger_stiffness=getattr(args, "finger_stiffness", None),
-                            rendering=getattr(args, "rendering", "force")),
+                            rendering=getattr(args, "rendering", "force"),
+                            session_overrides={"duration_s": args.duration}
+                            if args.duration else {}),
             PickPlaceHooks(progress=live, view_factory=(lambda team: open_view(args, team))
-                           if args.view else None))
+                           if args.view else None, tap=tap_factory(args)))
     except (RuntimeError, OSError) as exc:
         live.end()
         print(f"thimble-host demo: {exc}", file=sys.stderr)

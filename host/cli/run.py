@@ -4,6 +4,7 @@
                      [--operator scripted|keyboard|replay:PATH|qualisys:HOST|zenoh]
                      [--thimbles thumb=1,index=2 | none] [--emulated-thimbles]
                      [--duration S] [--record PATH] [--realtime | --no-realtime]
+                     [--ros2 [--ros-domain-id ID]]
                      [--mode ... --connect ENDPOINT --listen ENDPOINT --zenoh-config FILE]
 
 The robot team is built from the table of team back ends (``host.session.teams``: today the
@@ -58,6 +59,7 @@ from host.operators.base import (
     SteppedSource,
 )
 from host.recording.recorder import read_recording
+from host.ros2.options import add_ros2_arguments, check_domain, tap_factory
 from host.session.config import SessionConfig
 from host.session.runner import SessionHooks, recording_failure, run_recorded
 from host.session.teams import TEAMS, open_team, team_config
@@ -109,6 +111,7 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--wait", type=float, default=20.0, metavar="S",
                    help="how long to wait for every thimble's first state [s] (default 20)")
     add_view_arguments(p)
+    add_ros2_arguments(p)
     add_zenoh_arguments(p)
     p.set_defaults(func=run)
     return p
@@ -183,6 +186,7 @@ def _check_run_args(args: argparse.Namespace) -> tuple[list[tuple[str, int]], li
                           "thumb=1,index=2), or none") from exc
     if args.record is not None:
         args.record = output_file("--record", args.record)
+    check_domain(getattr(args, "ros_domain_id", None))
     stiff = getattr(args, "finger_stiffness", None)
     if check_finger_stiffness(stiff):
         raise ConfigError("--finger-stiffness", stiff, "50..10000 N/m")
@@ -247,6 +251,7 @@ def _run_session(args: argparse.Namespace, operator: OperatorSource,
     try:
         return run_recorded(team, operator, clients, cfg, rec_path, SessionHooks(
             progress=live, view_factory=lambda tm: open_view(args, tm), sigint_stops=True,
+            tap=tap_factory(args),
             metadata={"command": "run", "operator": args.operator, "n_robots": args.robots}))
     finally:
         live.end()
@@ -270,7 +275,7 @@ def _report(args: argparse.Namespace, summary: dict[str, Any], rec_path: Path | 
     else:
         for k in ("t_end_s", "wall_s", "realtime_factor", "max_lag_s", "operator",
                   "operator_freezes", "feedback_lost", "thimble_commands_sent",
-                  "object_displacement_m", "recording", "figures"):
+                  "object_displacement_m", "recording", "figures", "ros2"):
             if k in summary:
                 print(f"  {k:<24} {summary[k]}")
         for line in format_stages(summary.get("latency", {})):

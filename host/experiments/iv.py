@@ -88,6 +88,7 @@ class PickPlaceHooks:
     during: Callable[[TeleopSession, ThimbleServices], None] | None = None
     operator_wrapper: Callable[[OperatorSource], OperatorSource] | None = None  # a dropout
     view_factory: Callable[[RobotTeam], LiveView | None] | None = None  # --view
+    tap: Callable[[Any, RobotTeam], Any] | None = None  # --ros2 (SessionHooks.tap)
 
 
 @dataclass
@@ -134,7 +135,7 @@ def run_pick_and_place(cfg: PickPlaceConfig | None = None,
             clients = open_clients(zs, services.specs)
             try:
                 summary = run_recorded(team, operator, clients, scfg, rec_path, SessionHooks(
-                    progress=hooks.progress, view_factory=hooks.view_factory,
+                    progress=hooks.progress, view_factory=hooks.view_factory, tap=hooks.tap,
                     during=None if during is None else (lambda sess: during(sess, services)),
                     metadata={"experiment": "iv", "n_robots": cfg.n_robots,
                               "seed": cfg.seed}))

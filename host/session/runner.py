@@ -3,7 +3,7 @@
 :func:`run_recorded` records the session into an MCAP file encoded and written in a child
 process (``host.recording.process``), with the team and the object on Foxglove's ``/tf`` and
 ``/scene`` (``host.recording.foxglove_scene``) and, if asked, the live view tapping the same
-stream (``host.session.live_view``); Ctrl-C asks the session to stop (it then closes the
+stream (``host.session.live_view``) and a ``tap`` (``--ros2``) beside it; Ctrl-C asks the session to stop (it then closes the
 recording as usual); a ``during`` hook runs on a thread meanwhile (fault injection in tests).
 """
 
@@ -38,6 +38,9 @@ class SessionHooks:
     view_factory: Callable[[RobotTeam], LiveView | None] | None = None  # --view
     during: Callable[[TeleopSession], None] | None = None  # on a thread while it runs
     sigint_stops: bool = False  # Ctrl-C asks the session to stop (the CLI)
+    #: wraps the recorder (or None) to tap what is recorded (``--ros2``: host.ros2.tap); its
+    #: ``close_tap()``, when it has one, runs after the session, into ``summary["ros2"]``
+    tap: Callable[[Any, RobotTeam], Any] | None = None
     metadata: Mapping[str, Any] = field(default_factory=dict)  # the recording's metadata
 
 
@@ -86,6 +89,7 @@ def run_recorded(team: RobotTeam, operator: OperatorSource,
     """Run one session (recorded into ``record`` unless None); returns its summary."""
     hooks = hooks or SessionHooks()
     view = None
+    tap = None
     summary: dict[str, Any] = {}
     rec_cm: contextlib.AbstractContextManager[Any] = (
         RecorderProcess(record, metadata=dict(hooks.metadata)) if record is not None
@@ -94,6 +98,8 @@ def run_recorded(team: RobotTeam, operator: OperatorSource,
         with _recording_errors(summary), rec_cm as rec:
             if rec is not None:  # + the team and object on Foxglove's /tf and /scene
                 rec = SceneRecorder(rec, team)
+            if hooks.tap is not None:  # --ros2: a node in its own process, fed from here
+                rec = tap = hooks.tap(rec, team)
             view = hooks.view_factory(team) if hooks.view_factory is not None else None
             if view is not None:  # --view: the live view taps what the session records
                 rec = LiveViewRecorder(rec, view)
@@ -112,3 +118,6 @@ def run_recorded(team: RobotTeam, operator: OperatorSource,
     finally:
         if view is not None:
             view.close()
+        close_tap = getattr(tap, "close_tap", None)
+        if close_tap is not None:
+            summary["ros2"] = close_tap()
