@@ -258,12 +258,20 @@ class Node:
         if hand_p is not None and hand_q is not None:
             self.put(f"{ns_}/hand", "PoseStamped", self._pose(ns, hand_p, hand_q))
 
+    def on_wrench_out(self, topic: str, force: Any, frame_id: str = WORLD) -> None:
+        """Publish a WrenchStamped stamped with the wall clock just before it goes out (the
+        latency benchmark's publisher)."""
+        m = self._wrench(0, frame_id, force[:3], force[3:6] if len(force) >= 6
+                         else (0.0, 0.0, 0.0))
+        _stamp(m, time.time_ns())
+        self.put(topic, "WrenchStamped", m)
+
     def handle(self, call: tuple[Any, ...]) -> None:
         op, args = call[0], call[1:]
         handler = {"team": self.on_team, "wrench": self.on_wrenches, "object": self.on_object,
                    "sigma": self.on_sigma, "thimble_state": self.on_thimble_state,
                    "thimble_target": self.on_thimble_target,
-                   "operator": self.on_operator}.get(op)
+                   "operator": self.on_operator, "wrench_out": self.on_wrench_out}.get(op)
         if handler is None:
             raise ValueError(f"frame {op!r}")
         handler(*args)

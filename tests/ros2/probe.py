@@ -69,6 +69,9 @@ def listen(seconds: float, specs: list[str]) -> None:
             d = to_dict(m)
             s.setdefault("first", d)
             s["last"] = d
+            w = d.get("wrench") if isinstance(d, dict) else None
+            if w is not None:
+                s["max_force_z"] = max(s.get("max_force_z", -1e9), w["force"]["z"])
             s["t_rx_ns"] = time.time_ns()
         qos = LATCHED if topic.endswith("/mode") else qos_profile_sensor_data
         node.create_subscription(cls, topic, cb, qos)
