@@ -243,7 +243,7 @@ def _run_session(args: argparse.Namespace, operator: OperatorSource,
     live view with ``--view``), stopped by Ctrl-C; returns its summary."""
     team = open_team(args.team, team_config(args.team, args.robots, seed=args.seed))
     duration = args.duration
-    if duration is None and args.operator.startswith(("qualisys:", "zenoh")):
+    if duration is None and args.operator.startswith(("qualisys:", "zenoh", "ros2")):
         duration = 60.0
     cfg = SessionConfig(realtime=args.realtime, duration_s=duration,
                         rendering=getattr(args, "rendering", "force"))

@@ -1,7 +1,8 @@
 """The operator sources a session can read: a table of back ends, each with its config.
 
 A source is named on the command line by a spec, ``NAME`` or ``NAME:ARGUMENT``
-(``scripted``, ``keyboard``, ``replay:PATH``, ``qualisys:HOST[:PORT]``, ``zenoh``).
+(``scripted``, ``keyboard``, ``replay:PATH``, ``qualisys:HOST[:PORT]``, ``zenoh``,
+``ros2:NAMESPACE``).
 :func:`parse_operator` turns a spec into the back end's config dataclass, checking what can be
 checked before anything starts (the file is an MCAP recording, the port is a port), and
 :func:`open_operator` builds the source from a config. A back end's module is imported only
@@ -21,7 +22,7 @@ from host.operators.base import OperatorConfigError, OperatorSource
 from host.recording.recorder import MCAP_MAGIC
 
 __all__ = ["OperatorBackend", "OPERATORS", "OPERATOR_SPECS", "OperatorContext",
-           "ScriptedSpec", "KeyboardSpec", "ReplaySpec", "QualisysSpec", "ZenohSpec",
+           "ScriptedSpec", "KeyboardSpec", "ReplaySpec", "QualisysSpec", "ZenohSpec", "Ros2Spec",
            "parse_operator", "open_operator"]
 
 @dataclass(frozen=True)
@@ -86,6 +87,24 @@ class ZenohSpec:
 
 
 @dataclass(frozen=True)
+class Ros2Spec:
+    """Hand and finger poses on ROS 2 (host.ros2.operator): geometry_msgs/PoseStamped on
+    ``<namespace>/<finger>/pose`` per fingertip and, if published, ``<namespace>/hand``."""
+
+    namespace: str = "/operator"
+
+    def __post_init__(self) -> None:
+        body = self.namespace[1:] if self.namespace.startswith("/") else self.namespace
+        if not body or body.endswith("/") or not all(
+                tok and tok.isascii() and not tok[0].isdigit()
+                and all(c.isalnum() or c == "_" for c in tok) for tok in body.split("/")):
+            raise OperatorConfigError("ros2:NAMESPACE", self.namespace,
+                                      "ros2:NAMESPACE with NAMESPACE a ROS 2 name such as "
+                                      "/operator (tokens of letters, digits and _, none "
+                                      "starting with a digit)")
+
+
+@dataclass(frozen=True)
 class OperatorBackend:
     """One kind of operator source: its spec's form, how to parse and open it."""
 
@@ -131,6 +150,9 @@ OPERATORS: dict[str, OperatorBackend] = {
     "zenoh": OperatorBackend(
         "zenoh", "any tracker publishing on <prefix>/operator/fingertips",
         ZenohSpec, _no_argument("zenoh", ZenohSpec), "host.operators.zenoh_topic", "open_zenoh"),
+    "ros2": OperatorBackend(
+        "ros2[:NAMESPACE]", "PoseStamped fingertips on ROS 2 (NAMESPACE/<finger>/pose)",
+        Ros2Spec, lambda arg: Ros2Spec(arg or "/operator"), "host.ros2.operator", "open_ros2"),
 }
 
 #: the specs, as the help and the errors list them

@@ -10,7 +10,7 @@ nothing of the project but the topics it is given on the command line.
     probe.py poses NAMESPACE SECONDS HZ           publish PoseStamped for NAMESPACE/thumb/pose
                                                   and NAMESPACE/index/pose: a hand at
                                                   (0.45, 0, 0.13) m closing 9 → 7 cm and
-                                                  moving +x by 2 cm
+                                                  moving +x by 2 cm over 5 s, then holding
 
 Types are package/msg/Name. Every subscription is best effort (sensor data QoS), but
 ``.../mode`` topics (reliable, transient local). Publishers wait up to 10 s for a subscriber.
@@ -131,7 +131,7 @@ def poses(namespace: str, seconds: float, hz: float) -> None:
     n = 0
     t0 = time.monotonic()
     while (t := time.monotonic() - t0) < seconds:
-        s = min(1.0, t / max(seconds, 1e-9))
+        s = min(1.0, t / 5.0)  # the motion takes 5 s, then the hand holds
         half = 0.045 - 0.01 * s
         x = 0.45 + 0.02 * s
         now = time.time_ns()
