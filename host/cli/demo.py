@@ -24,8 +24,8 @@ from host.controller.rendering import add_rendering_arguments, check_finger_stif
 from host.experiments.iv import PickPlaceConfig, PickPlaceHooks, run_pick_and_place
 from host.experiments.latency_report import format_stages
 from host.experiments.outcome import clean
-from host.session.loop import Progress
 from host.ros2.options import add_ros2_arguments, check_domain, tap_factory
+from host.session.loop import Progress
 from host.session.runner import recording_failure
 
 

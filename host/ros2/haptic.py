@@ -42,7 +42,7 @@ from pi_thimble.protocol import Mode, State
 from host.bridge.client import ThimbleClient
 from host.controller.mappings import S_H, ThimbleLimits, backward_mapping
 from host.controller.rendering import force_command
-from host.operators.base import OperatorSample, OperatorSource, SteppedSource
+from host.operators.base import HandPose, OperatorSample, OperatorSource, SteppedSource
 from host.ros2.env import Ros2Error
 from host.ros2.process import NodeProcess
 from host.session.steps import thimble_frames
@@ -85,7 +85,8 @@ def rest_hand(names: list[str]) -> OperatorSample:
     tips = np.array([[0.45, -0.045 + 0.09 * k / (m - 1), 0.13] for k in range(m)])
     return OperatorSample(t=time.monotonic(), fingertips=tips, fingertip_names=tuple(names),
                           valid_mask=np.ones(m, bool),
-                          hand_pose=(np.array([0.45, 0.0, 0.13]), np.array([1.0, 0, 0, 0])))
+                          hand_pose=HandPose(np.array([0.45, 0.0, 0.13]),
+                                             np.array([1.0, 0.0, 0.0, 0.0])))
 
 
 @dataclass

@@ -268,7 +268,7 @@ class Node:
 
     def handle(self, call: tuple[Any, ...]) -> None:
         op, args = call[0], call[1:]
-        handler = {"team": self.on_team, "wrench": self.on_wrenches, "object": self.on_object,
+        handler: Any = {"team": self.on_team, "wrench": self.on_wrenches, "object": self.on_object,
                    "sigma": self.on_sigma, "thimble_state": self.on_thimble_state,
                    "thimble_target": self.on_thimble_target,
                    "operator": self.on_operator, "wrench_out": self.on_wrench_out}.get(op)

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from host.operators.backends import OperatorContext, Ros2Spec
-from host.operators.base import OperatorSample, OperatorSource
+from host.operators.base import HandPose, OperatorSample, OperatorSource
 from host.ros2.process import NodeProcess
 
 __all__ = ["Ros2Operator", "open_ros2"]
@@ -88,7 +88,7 @@ class Ros2Operator(OperatorSource):
                 if got is not None and t - got[0] <= self.stale_s:
                     tips[i], valid[i] = got[1], True
             hand = self._hand
-            hand_pose = (hand[1], hand[2]) if hand is not None and \
+            hand_pose = HandPose(hand[1], hand[2]) if hand is not None and \
                 t - hand[0] <= self.stale_s else None
             self._seq += 1
             sample = OperatorSample(t=t, fingertips=tips, fingertip_names=self.names,

@@ -3,8 +3,9 @@
 :func:`run_recorded` records the session into an MCAP file encoded and written in a child
 process (``host.recording.process``), with the team and the object on Foxglove's ``/tf`` and
 ``/scene`` (``host.recording.foxglove_scene``) and, if asked, the live view tapping the same
-stream (``host.session.live_view``) and a ``tap`` (``--ros2``) beside it; Ctrl-C asks the session to stop (it then closes the
-recording as usual); a ``during`` hook runs on a thread meanwhile (fault injection in tests).
+stream (``host.session.live_view``) and a ``tap`` (``--ros2``) beside it; Ctrl-C asks the
+session to stop (it then closes the recording as usual); a ``during`` hook runs on a thread
+meanwhile (fault injection in tests).
 """
 
 from __future__ import annotations
