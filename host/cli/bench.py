@@ -76,6 +76,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     ses.add_argument("--seed", type=int, default=0, help="noise, tremor and finger seed")
     ses.add_argument("--out", type=Path, default=None,
                      help="keep the recordings here (default: a temporary folder)")
+    ses.add_argument("--ros2", action="store_true",
+                     help="run each session again with --ros2 (published on ROS 2 by a node "
+                     "in its own process), one after the other")
     ses.add_argument("--json", action="store_true", help="print one JSON object")
     ses.set_defaults(func=run_session_bench)
     lat = targets.add_parser(
@@ -258,17 +261,19 @@ def run_session_bench(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ConfigError("--duration", args.duration, "a number of seconds > 0")
     r = bench_session(robots, paced=args.only != "flat", flat=args.only != "paced",
-                      duration=args.duration, seed=args.seed, out_dir=args.out)
+                      duration=args.duration, seed=args.seed, out_dir=args.out,
+                      ros2=args.ros2)
     if args.json:
         print(json.dumps(_finite_or_null(r), allow_nan=False))
         return 0
     cols = ("team", "law", "mappings", "thimble_io", "operator", "recording", "live_view",
             "other")
-    print(f"{'N':>2} {'mode':<6} {'RT':>5} {'duty50':>6} {'duty99':>6} {'late':>4} "
+    print(f"{'N':>2} {'mode':<11} {'RT':>5} {'duty50':>6} {'duty99':>6} {'late':>4} "
           + " ".join(f"{c[:9]:>9}" for c in cols) + f" {'book/core':>9}")
     for x in r["runs"]:
         us = x["stages_us_per_control_period"]
-        print(f"{x['robots']:>2} {'paced' if x['paced'] else 'flat':<6} "
+        mode = ("paced" if x["paced"] else "flat") + (" ros2" if x.get("ros2") else "")
+        print(f"{x['robots']:>2} {mode:<11} "
               f"{x['realtime_factor']:>5.2f} {x['duty_p50']:>6.2f} {x['duty_p99']:>6.2f} "
               f"{x['late_ticks']:>4} " + " ".join(f"{us.get(c, 0.0):>9.1f}" for c in cols)
               + f" {x['bookkeeping_over_team_and_law']:>9.3f}")

@@ -7,7 +7,8 @@ what the loop costs when nothing waits). For each run: the time per stage and co
 (host.session.stages: team, law, mappings, thimble I/O, operator, recording, live view,
 other), the loop's duty (p50 / p99 of each pacing period's work over its length), the
 real-time factor, the stalls, and the same-run ratio of everything but the team and the law
-to the team and the law. Figures only: the machine is shared, so compare ratios of one run.
+to the team and the law (``--ros2``: each run again with the session published on ROS 2, the
+pair one after the other). Figures only: the machine is shared, so compare ratios of one run.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from host.experiments.iv import PickPlaceConfig, run_pick_and_place
+from host.experiments.iv import PickPlaceConfig, PickPlaceHooks, run_pick_and_place
+from host.ros2.options import tap_factory
 
 __all__ = ["bench_session", "machine"]
 
@@ -35,18 +37,20 @@ def machine() -> dict[str, Any]:
 
 
 def _one(n: int, realtime: bool, duration: float | None, seed: int,
-         out: Path) -> dict[str, Any]:
+         out: Path, ros2: bool = False) -> dict[str, Any]:
     res = run_pick_and_place(PickPlaceConfig(
         n_robots=n, out_dir=out, seed=seed, realtime=realtime,
-        stem=f"n{n}_{'paced' if realtime else 'flat'}",
-        session_overrides={"duration_s": duration} if duration else {}))
+        stem=f"n{n}_{'paced' if realtime else 'flat'}{'_ros2' if ros2 else ''}",
+        session_overrides={"duration_s": duration} if duration else {}),
+        PickPlaceHooks(tap=tap_factory(enabled=ros2)))
     s = res.summary
     busy = s.get("loop_busy", {})
     period = busy.get("period_ms") or 10.0
     st = s.get("stages", {})
     rec = s.get("recording", {})
     return {
-        "robots": n, "paced": realtime, "session_s": s.get("t_end_s"), "wall_s": s.get("wall_s"),
+        "robots": n, "paced": realtime, "ros2": ros2, "session_s": s.get("t_end_s"),
+        "wall_s": s.get("wall_s"),
         "realtime_factor": s.get("realtime_factor"),
         "duty_p50": round(busy.get("p50_ms", float("nan")) / period, 3),
         "duty_p99": round(busy.get("p99_ms", float("nan")) / period, 3),
@@ -60,6 +64,8 @@ def _one(n: int, realtime: bool, duration: float | None, seed: int,
         "bookkeeping_over_team_and_law": st.get("bookkeeping_over_team_and_law"),
         "device_safe_s": s.get("device_safe_s"),
         "recording_dropped": rec.get("dropped_total"),
+        "ros2_dropped": (s.get("ros2") or {}).get("dropped_total") if ros2 else None,
+        "ros2_tap_s": (s.get("ros2") or {}).get("tap_s") if ros2 else None,
         "goals_met": res.metrics.get("ok"),
         "failures": res.metrics.get("failures", []),
     }
@@ -67,12 +73,15 @@ def _one(n: int, realtime: bool, duration: float | None, seed: int,
 
 def bench_session(robots: list[int], *, paced: bool = True, flat: bool = True,
                   duration: float | None = None, seed: int = 0,
-                  out_dir: Path | None = None) -> dict[str, Any]:
-    """The figures of every (N, paced / flat) run (module doc)."""
+                  out_dir: Path | None = None, ros2: bool = False) -> dict[str, Any]:
+    """The figures of every (N, paced / flat) run (module doc); with ``ros2`` each run is
+    followed by the same run with ``--ros2`` (the session published on ROS 2 from a node in
+    its own process), so the pair is measured under the same load."""
     runs = []
     with tempfile.TemporaryDirectory(prefix="bench-session-") as tmp:
         out = Path(out_dir) if out_dir is not None else Path(tmp)
         for n in robots:
             for realtime in ([True] if paced else []) + ([False] if flat else []):
-                runs.append(_one(n, realtime, duration, seed, out))
+                for with_ros2 in ([False, True] if ros2 else [False]):
+                    runs.append(_one(n, realtime, duration, seed, out, with_ros2))
     return {"runs": runs, "machine": machine()}
