@@ -41,11 +41,11 @@ def run(args: argparse.Namespace) -> int:
     out = check_output(args.out, args.force)
     rec = open_recording(args.recording)
     if args.to == "rosbag2":
-        from host.export.rosbag2 import export_rosbag2  # rosbags: only for this format
+        from host.export.rosbag2 import export_rosbag2  # deferred: rosbags, this format only
 
         r = export_rosbag2(rec, out)
     else:
-        from host.export.lerobot import export_lerobot  # pyarrow: only for this format
+        from host.export.lerobot import export_lerobot  # deferred: pyarrow, this format only
 
         r = export_lerobot(rec, out, fps=args.fps)
     if args.json:

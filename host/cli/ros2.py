@@ -200,8 +200,8 @@ def run_haptic(args: argparse.Namespace) -> int:
 
 
 def run_bench(args: argparse.Namespace) -> int:
-    from host.ops.bench_ros2 import format_bench  # the device process
-    from host.ops.bench_ros2 import run_bench as bench
+    from host.ops.bench_ros2 import format_bench  # deferred: the bench's device process
+    from host.ops.bench_ros2 import run_bench as bench  # deferred: the same
 
     positive("--seconds", args.seconds, unit="s")
     positive("--rate", args.rate, unit="Hz")

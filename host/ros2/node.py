@@ -25,7 +25,7 @@ from typing import IO, Any
 from host.ros2.topics import WORLD, joint_names, thimble_frame, thimble_joint_names
 from host.ros2.wire import frame, read_frame
 
-log = logging.getLogger("host.ros2.node")
+log = logging.getLogger(__name__)
 
 
 def _stamp(msg: Any, ns: int) -> None:
