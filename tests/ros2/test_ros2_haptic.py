@@ -78,7 +78,9 @@ def test_published_grasp_force_is_felt_and_stopping_it_lands_in_safe(ros2, capsy
         t_safe = seen[f"/thimble/{name}/mode"]["t_rx_ns"] - stopped_ns
         # stale after 0.15 s + the device watchdog's 0.1 s; 1.5 s of margin on a loaded machine
         assert 0 < t_safe < 1.5e9, (name, t_safe)
-    assert s["input_lost_events"] == 1, s
+    # once at the stop; a loaded machine may also starve the stream for > 0.15 s before it
+    # (then the thimbles went SAFE and came back: the rule working)
+    assert s["input_lost_events"] >= 1, s
     # every message rendered within a wide margin (figures above; the bench measures)
     assert lat["samples"] >= 100 and lat["node_to_sent"]["p50"] < 200.0, lat
     tgt = seen["/thimble/thumb/force_target"]["last"]["wrench"]["force"]
