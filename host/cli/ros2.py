@@ -2,9 +2,10 @@
 
     thimble-host ros2 haptic [--grasp TOPIC] [--wrench TOPIC] [--scale S] [--stale S]
                              [--thimbles thumb=1,index=2] [--emulated-thimbles]
-                             [--operator SPEC] [--duration S] [--json] [--ros-domain-id ID]
+                             [--operator SPEC] [--duration S] [--realtime PRIO] [--json]
+                             [--ros-domain-id ID]
                              [--mode ... --connect ENDPOINT --listen ENDPOINT]
-    thimble-host ros2 bench [--seconds S] [--rate HZ] [--json]
+    thimble-host ros2 bench [--seconds S] [--rate HZ] [--realtime PRIO] [--json]
 
 ``haptic`` renders a lab's grasp force or wrench, published on ROS 2, on the thimbles
 (host.ros2.haptic) and publishes what the fingertips feel; ``bench`` measures a wrench
@@ -24,6 +25,7 @@ from collections.abc import Iterator
 from typing import Any
 
 from pi_thimble.errors import ConfigError, RunError
+from pi_thimble.latency import set_process_realtime
 from pi_thimble.zenoh_config import add_zenoh_arguments
 
 from host.bridge.zenoh_args import DEVICE_ENDPOINTS, zenoh_config
@@ -76,6 +78,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     h.add_argument("--wait", type=float, default=20.0, metavar="S",
                    help="how long to wait for every thimble's first state [s] (default 20)")
     h.add_argument("--seed", type=int, default=0, help="the emulated fingers' seed")
+    h.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                   help="SCHED_FIFO priority 1..90 for this process, its ROS 2 node and its "
+                   "threads (default 0: normal scheduling; needs root or an RLIMIT_RTPRIO)")
     h.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     add_domain_argument(h)
     add_zenoh_arguments(h)
@@ -89,6 +94,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "one-way latency of the same messages (docs/ros2.md).")
     b.add_argument("--seconds", type=float, default=10.0, help="measured time [s] (default 10)")
     b.add_argument("--rate", type=float, default=100.0, help="wrenches per second (default 100)")
+    b.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                   help="SCHED_FIFO priority 1..90 for every process of the run (default 0: "
+                   "normal scheduling; needs root or an RLIMIT_RTPRIO)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     add_domain_argument(b)
     b.set_defaults(func=run_bench)
@@ -150,6 +158,9 @@ def _topic_ok(topic: str) -> bool:
 
 def run_haptic(args: argparse.Namespace) -> int:
     cfg, specs, op_spec = _check(args)
+    if not 0 <= args.realtime <= 90:
+        raise ConfigError("--realtime", args.realtime, "0 (off) or a priority 1..90")
+    sched = set_process_realtime(args.realtime)  # first: later threads and children inherit
     services = ThimbleServices(specs, one_process=True) if args.emulated_thimbles else None
     operator: OperatorSource | None = None
     stop = threading.Event()
@@ -182,6 +193,7 @@ def run_haptic(args: argparse.Namespace) -> int:
                     dev.run(args.duration, stop)
                     summary = dev.summary()
                 summary["node"] = dev.close()
+                summary["scheduling"] = sched
             finally:
                 for c in clients.values():
                     c.close()
@@ -206,6 +218,9 @@ def run_bench(args: argparse.Namespace) -> int:
     positive("--seconds", args.seconds, unit="s")
     positive("--rate", args.rate, unit="Hz")
     check_domain(args.ros_domain_id)
-    r = bench(seconds=args.seconds, rate_hz=args.rate, domain_id=args.ros_domain_id)
+    if not 0 <= args.realtime <= 90:
+        raise ConfigError("--realtime", args.realtime, "0 (off) or a priority 1..90")
+    r = bench(seconds=args.seconds, rate_hz=args.rate, domain_id=args.ros_domain_id,
+              realtime=args.realtime)
     print(json.dumps(r, default=str) if args.json else format_bench(r))
     return 0

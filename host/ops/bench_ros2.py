@@ -22,6 +22,11 @@ Figures [ms], p50 / p99 / max over the messages:
 Clocks: the publisher's stamp is the wall clock; it is mapped onto CLOCK_MONOTONIC (the other
 stamps) with this process's offset between the two, read at the start and the end of the
 run (their difference is reported: NTP slewing the wall clock during a run shows there).
+
+``--realtime PRIO`` runs every process and thread of the run at SCHED_FIFO PRIO (as ``bench
+latency --realtime`` does): on a machine shared with other work it shows what the path costs
+when it is not waiting for a core. Needs root or an RLIMIT_RTPRIO; it says so when it is not
+applied.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from typing import Any
 
 import numpy as np
 import zenoh
-from pi_thimble.latency import bench_key, decode_samples
+from pi_thimble.latency import bench_key, decode_samples, set_process_realtime
 from pi_thimble.links.zenoh_link import ZenohLink
 from pi_thimble.net import free_port
 from pi_thimble.zenoh_config import make_config
@@ -86,10 +91,35 @@ def _query(session: Any, what: bytes, timeout: float = 30.0) -> bytes:
 
 
 def run_bench(seconds: float = 10.0, rate_hz: float = 100.0, *,
-              domain_id: int | None = None, warmup_s: float = 1.0) -> dict[str, Any]:
-    """The figures of one run (module doc)."""
+              domain_id: int | None = None, warmup_s: float = 1.0,
+              realtime: int = 0) -> dict[str, Any]:
+    """The figures of one run (module doc). ``realtime``: SCHED_FIFO priority 1..90 for every
+    process and thread of the run (0: normal scheduling): the run happens in a helper thread
+    set to it, whose threads and child processes (the ROS 2 nodes, the device) inherit it."""
+    if not realtime:
+        return _run(seconds, rate_hz, domain_id, warmup_s, 0, "SCHED_OTHER")
+    out: list[dict[str, Any]] = []
+    errors: list[BaseException] = []
+
+    def body() -> None:
+        try:
+            sched = set_process_realtime(realtime)
+            out.append(_run(seconds, rate_hz, domain_id, warmup_s, realtime, sched))
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread below
+            errors.append(exc)
+
+    th = threading.Thread(target=body, name="ros2-bench-rt")
+    th.start()
+    th.join()
+    if errors:
+        raise errors[0]
+    return out[0]
+
+
+def _run(seconds: float, rate_hz: float, domain_id: int | None, warmup_s: float,
+         realtime: int, sched: str) -> dict[str, Any]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = start_device(endpoint, 100.0, PREFIX, "emulated", None)
+    proc = start_device(endpoint, 100.0, PREFIX, "emulated", None, realtime)
     session = None
     client = None
     dev: HapticDevice | None = None
@@ -178,7 +208,7 @@ def run_bench(seconds: float = 10.0, rate_hz: float = 100.0, *,
         "host_to_sent_ms": _fig(t_sent - t_in),
         "sent_to_setpoint_ms": _fig(t_set - t_host),
         "publish_to_setpoint_ms": _fig(t_set - t_pub),
-        "goal_p99_ms": GOAL_P99_MS,
+        "goal_p99_ms": GOAL_P99_MS, "scheduling": sched,
         "clock_offset_drift_us": round((off1 - off0) * 1e6, 3),
         "loadavg_at_start": load0, "machine": machine(),
         "device": {k_: v for k_, v in meta.items() if k_ in ("loop_hz", "device_id")},
@@ -192,7 +222,7 @@ def run_bench(seconds: float = 10.0, rate_hz: float = 100.0, *,
 def format_bench(r: dict[str, Any]) -> str:
     lines = [f"ros2 bench: {r['messages']} wrenches at {r['rate_hz']:g} Hz over "
              f"{r['seconds']:g} s, {r['matched_setpoints']} set points matched; load "
-             f"{r['machine']['loadavg']} on {r['machine']['cpus']} CPUs"]
+             f"{r['machine']['loadavg']} on {r['machine']['cpus']} CPUs; {r['scheduling']}"]
     for key, what in (("ros2_one_way_ms", "ROS 2 one way (publish → node callback)"),
                       ("node_to_host_ms", "node → host (pipe)"),
                       ("host_to_sent_ms", "backward mapping + command put"),

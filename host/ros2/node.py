@@ -4,7 +4,8 @@ It reads frames (host.ros2.wire) on its standard input and publishes them as ROS
 (the topics of host.ros2.topics), and writes what it receives on its subscriptions as frames on
 its standard output. The first input frame is ``("config", {...})``: the node's name and its
 subscriptions; the node answers ``("ready", {...})``. Its input ending (the host closed it, or
-the host died) stops it: it answers ``("stats", {...})`` (messages published per topic,
+the host died) stops it; ``"nice": n`` in the config lowers its priority first (the session's
+tap: the node must not take the cores from the session's loop). It answers ``("stats", {...})`` (messages published per topic,
 received per subscription) and exits 0. It ignores SIGINT: the host stops it.
 
 Nothing of the project but host.ros2.wire and host.ros2.topics is imported here (standard
@@ -293,14 +294,19 @@ def child_main(inp: IO[bytes], out: IO[bytes]) -> int:
         out.write(frame(("error", "the first frame must be ('config', {...})")))
         out.flush()
         return 2
+    cfg = dict(first[1])
+    sched = "inherited"
+    if int(cfg.get("nice", 0)) > 0:  # a best-effort publisher yields the cores to the session
+        os.nice(int(cfg["nice"]))
+        sched = f"nice +{int(cfg['nice'])}"
     try:
-        node = Node(dict(first[1]), out)
+        node = Node(cfg, out)
     except Exception as exc:  # noqa: BLE001 - reported to the host, which raises it
         out.write(frame(("error", f"the ROS 2 node did not start: {type(exc).__name__}: "
                                   f"{exc}")))
         out.flush()
         return 2
-    node.send(("ready", {"rmw": os.environ.get("RMW_IMPLEMENTATION", ""),
+    node.send(("ready", {"rmw": os.environ.get("RMW_IMPLEMENTATION", ""), "scheduling": sched,
                          "tf": node.tf_type is not None,
                          "domain": os.environ.get("ROS_DOMAIN_ID", "0"),
                          "discovery": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "")}))

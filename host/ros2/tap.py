@@ -31,11 +31,13 @@ class Ros2Options:
     """What ``--ros2`` takes: the node's name, ROS_DOMAIN_ID, the team streams' rate."""
 
     def __init__(self, *, node_name: str = "thimble_session", domain_id: int | None = None,
-                 team_hz: float = 100.0, operator_namespace: str = "/operator") -> None:
+                 team_hz: float = 100.0, operator_namespace: str = "/operator",
+                 nice: int = 10) -> None:
         self.node_name = node_name
         self.domain_id = domain_id
         self.team_hz = float(team_hz)
         self.operator_namespace = operator_namespace
+        self.nice = int(nice)  # the node process's niceness above the session's
 
 
 def _arr(x: Any) -> np.ndarray:
@@ -50,7 +52,10 @@ class Ros2Tap:
         self._rec = recorder
         self.options = options or Ros2Options()
         self.origin_ns = int(getattr(recorder, "time_origin_ns", None) or time.time_ns())
-        self.node = NodeProcess({"node": self.options.node_name, "n_robots": n_robots},
+        # nice +10: on a busy machine the session's loop gets the cores first, the node
+        # publishes what is left (a stream may lag or drop, the session's clock does not)
+        self.node = NodeProcess({"node": self.options.node_name, "n_robots": n_robots,
+                                 "nice": self.options.nice},
                                 domain_id=self.options.domain_id, eager=False)
         self._dt = 1.0 / self.options.team_hz
         self._next = {"team": -math.inf, "wrench": -math.inf, "object": -math.inf,
