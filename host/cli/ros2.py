@@ -2,10 +2,10 @@
 
     thimble-host ros2 haptic [--grasp TOPIC] [--wrench TOPIC] [--scale S] [--stale S]
                              [--thimbles thumb=1,index=2] [--emulated-thimbles]
-                             [--operator SPEC] [--duration S] [--realtime PRIO] [--json]
-                             [--ros-domain-id ID]
+                             [--operator SPEC] [--duration S] [--realtime-priority PRIO]
+                             [--json] [--ros-domain-id ID]
                              [--mode ... --connect ENDPOINT --listen ENDPOINT]
-    thimble-host ros2 bench [--seconds S] [--rate HZ] [--realtime PRIO] [--json]
+    thimble-host ros2 bench [--seconds S] [--rate HZ] [--realtime-priority PRIO] [--json]
 
 ``haptic`` renders a lab's grasp force or wrench, published on ROS 2, on the thimbles
 (host.ros2.haptic) and publishes what the fingertips feel; ``bench`` measures a wrench
@@ -78,7 +78,7 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     h.add_argument("--wait", type=float, default=20.0, metavar="S",
                    help="how long to wait for every thimble's first state [s] (default 20)")
     h.add_argument("--seed", type=int, default=0, help="the emulated fingers' seed")
-    h.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+    h.add_argument("--realtime-priority", dest="realtime", type=int, default=0, metavar="PRIO",
                    help="SCHED_FIFO priority 1..90 for this process, its ROS 2 node and its "
                    "threads (default 0: normal scheduling; needs root or an RLIMIT_RTPRIO)")
     h.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -94,7 +94,7 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "one-way latency of the same messages (docs/ros2.md).")
     b.add_argument("--seconds", type=float, default=10.0, help="measured time [s] (default 10)")
     b.add_argument("--rate", type=float, default=100.0, help="wrenches per second (default 100)")
-    b.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+    b.add_argument("--realtime-priority", dest="realtime", type=int, default=0, metavar="PRIO",
                    help="SCHED_FIFO priority 1..90 for every process of the run (default 0: "
                    "normal scheduling; needs root or an RLIMIT_RTPRIO)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
@@ -159,7 +159,7 @@ def _topic_ok(topic: str) -> bool:
 def run_haptic(args: argparse.Namespace) -> int:
     cfg, specs, op_spec = _check(args)
     if not 0 <= args.realtime <= 90:
-        raise ConfigError("--realtime", args.realtime, "0 (off) or a priority 1..90")
+        raise ConfigError("--realtime-priority", args.realtime, "0 (off) or a priority 1..90")
     sched = set_process_realtime(args.realtime)  # first: later threads and children inherit
     services = ThimbleServices(specs, one_process=True) if args.emulated_thimbles else None
     operator: OperatorSource | None = None
@@ -219,7 +219,7 @@ def run_bench(args: argparse.Namespace) -> int:
     positive("--rate", args.rate, unit="Hz")
     check_domain(args.ros_domain_id)
     if not 0 <= args.realtime <= 90:
-        raise ConfigError("--realtime", args.realtime, "0 (off) or a priority 1..90")
+        raise ConfigError("--realtime-priority", args.realtime, "0 (off) or a priority 1..90")
     r = bench(seconds=args.seconds, rate_hz=args.rate, domain_id=args.ros_domain_id,
               realtime=args.realtime)
     print(json.dumps(r, default=str) if args.json else format_bench(r))

@@ -23,10 +23,10 @@ Clocks: the publisher's stamp is the wall clock; it is mapped onto CLOCK_MONOTON
 stamps) with this process's offset between the two, read at the start and the end of the
 run (their difference is reported: NTP slewing the wall clock during a run shows there).
 
-``--realtime PRIO`` runs every process and thread of the run at SCHED_FIFO PRIO (as ``bench
-latency --realtime`` does): on a machine shared with other work it shows what the path costs
-when it is not waiting for a core. Needs root or an RLIMIT_RTPRIO; it says so when it is not
-applied.
+``--realtime-priority PRIO`` runs every process and thread of the run at SCHED_FIFO PRIO (as
+``bench latency --realtime-priority`` does): on a machine shared with other work it shows what
+the path costs when it is not waiting for a core. Needs root or an RLIMIT_RTPRIO; it says so
+when it is not applied.
 """
 
 from __future__ import annotations
