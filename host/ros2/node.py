@@ -6,7 +6,8 @@ its standard output. The first input frame is ``("config", {...})``: the node's 
 subscriptions; the node answers ``("ready", {...})``. Its input ending (the host closed it, or
 the host died) stops it; ``"nice": n`` in the config lowers its priority first (the session's
 tap: the node must not take the cores from the session's loop). It answers
-``("stats", {...})`` (messages published per topic, received per subscription) and exits 0. It ignores SIGINT: the host stops it.
+``("stats", {...})`` (messages published per topic, received per subscription) and exits 0.
+It ignores SIGINT: the host stops it.
 
 Nothing of the project but host.ros2.wire and host.ros2.topics is imported here (standard
 library, rclpy and the message packages, numpy only for the arrays in the frames).
