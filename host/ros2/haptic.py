@@ -45,6 +45,7 @@ from host.controller.rendering import force_command
 from host.operators.base import HandPose, OperatorSample, OperatorSource, SteppedSource
 from host.ros2.env import Ros2Error
 from host.ros2.process import NodeProcess
+from host.session.config import SessionConfig
 from host.session.steps import thimble_frames
 
 __all__ = ["HapticConfig", "HapticDevice", "rest_hand"]
@@ -52,6 +53,7 @@ __all__ = ["HapticConfig", "HapticDevice", "rest_hand"]
 log = logging.getLogger(__name__)
 
 MAX_LOG = 200_000  #: latency samples kept
+REJOIN_HOLD_S = SessionConfig().rejoin_hold_s  #: force_max not taken this long after ACTIVE [s]
 
 
 @dataclass(frozen=True)
@@ -105,6 +107,7 @@ class _Thimble:
     mode: str = ""
     #: the FSR forces of the last 50 ACTIVE States while rendering [N] (``felt_n``: median)
     felt: deque[float] = field(default_factory=lambda: deque(maxlen=50))
+    active_since: float = -math.inf  # when it last went ACTIVE [s, monotonic]
 
 
 @dataclass
@@ -257,9 +260,16 @@ class HapticDevice:
               None if hp is None else np.asarray(hp.quat, float)))
 
     def _take_state(self, th: _Thimble, st: State, fresh: bool) -> None:
+        """A State: its mode, its ``force_max`` (as the session takes it: when ACTIVE, and
+        not for ``REJOIN_HOLD_S`` after it came back ACTIVE while an earlier one is known: a
+        device back from SAFE re-learns the finger and reports less for some 40 ms)."""
+        now = time.monotonic()
+        if int(st.mode) == int(Mode.ACTIVE) and th.mode != "ACTIVE":
+            th.active_since = now
         th.mode = st.mode.name
         if int(st.mode) == int(Mode.ACTIVE):
-            th.force_max = float(st.force_max)
+            if th.force_max is None or now - th.active_since >= REJOIN_HOLD_S:
+                th.force_max = float(st.force_max)
             th.active_periods += 1
             if fresh:
                 th.felt.append(float(st.force))

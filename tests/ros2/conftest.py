@@ -26,6 +26,15 @@ def ros_python() -> str:
     return str(py)
 
 
+def _free_domain(seed: int) -> int:
+    rnd = random.Random(seed)
+    for _ in range(50):
+        d = rnd.randint(1, 100)
+        if _ports_free(d):
+            return d
+    pytest.fail("no free ROS_DOMAIN_ID in 1..100")
+
+
 def _ports_free(domain: int) -> bool:
     """Fast DDS's ports of a domain (7400 + 250 d + {0, 1, 10, 11, ...}) are unbound here."""
     base = 7400 + 250 * domain
@@ -41,12 +50,7 @@ def _ports_free(domain: int) -> bool:
 @pytest.fixture
 def domain() -> int:
     """A ROS_DOMAIN_ID no other participant on this machine uses now (1..100)."""
-    rnd = random.Random(os.getpid() ^ id(object()))
-    for _ in range(50):
-        d = rnd.randint(1, 100)
-        if _ports_free(d):
-            return d
-    pytest.fail("no free ROS_DOMAIN_ID in 1..100")
+    return _free_domain(os.getpid() ^ id(object()))
 
 
 def ros_env(domain: int) -> dict[str, str]:
@@ -129,3 +133,43 @@ def ros2(domain: int) -> Iterator[Ros2Graph]:
     yield g
     for p in g.probes:
         p.stop()
+
+
+THIMBLES = ["thumb", "index"]
+
+
+@pytest.fixture(scope="session")
+def demo_ros2(tmp_path_factory) -> Iterator[dict]:
+    """One `thimble-host demo --ros2 --duration 4` with a ROS 2 subscriber (probe.py) on every
+    topic of the session's table but /tf, shared by the tests of the bridge and of the export
+    (its recording): what the subscriber saw, the demo's summary, the recording, the run's
+    wall-clock span."""
+    import time
+
+    from host.ros2.topics import session_topics
+
+    g = Ros2Graph(_free_domain(os.getpid()))
+    out = tmp_path_factory.mktemp("demo_ros2") / "demo"
+    rows = [r for r in session_topics(2, THIMBLES, THIMBLES) if r.name != "/tf"]
+    try:
+        probe = g.probe("listen", "240", *[f"{r.name}={r.type}" for r in rows])
+        probe.ready()
+        t_start = time.time_ns()
+        demo = subprocess.Popen(g.host_cmd("demo", "--ros2", "--duration", "4",
+                                           "--no-progress", "--json", "--out", str(out)),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env={**g.env, "HOME": str(out.parent)})
+        try:
+            stdout, err = demo.communicate(timeout=240)
+        finally:
+            if demo.poll() is None:
+                demo.kill()
+                demo.communicate()
+        assert demo.returncode == 0, err[-3000:]
+        t_end = time.time_ns()
+        seen = probe.result()
+        yield {"rows": rows, "seen": seen, "summary": json.loads(stdout)["summary"],
+               "recording": out / "demo.mcap", "t_start": t_start, "t_end": t_end}
+    finally:
+        for p in g.probes:
+            p.stop()

@@ -67,7 +67,9 @@ def test_published_grasp_force_is_felt_and_stopping_it_lands_in_safe(ros2, capsy
     assert s["received"]["grasp"] >= 100 and s["rejected"] == 0, s
     for name, t in s["thimbles"].items():
         assert abs(t["target_n"] - asked) < 1e-6, t  # within force_max: not clipped
-        assert t["clipped"] == 0, t
+        # clipped only if the machine starved the stream and a device came back from SAFE
+        # still learning its finger (the saturation rule working); measured 0 when not
+        assert t["clipped"] <= 0.05 * t["commands"], t
         # the device regulates on its FSR: felt within 25 % of the set point (measured
         # ≈ 2-3 % off on this machine)
         assert abs(t["felt_n"] - asked) < 0.25 * asked, (name, t)

@@ -4,39 +4,20 @@ sane values; discovery on localhost only, a domain of the test's own."""
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
-import time
 
 import pytest
 
-from host.ros2.topics import session_topics, thimble_joint_names
+from host.ros2.topics import thimble_joint_names
 
 pytestmark = pytest.mark.realtime
 
 THIMBLES = ["thumb", "index"]
 
 
-def test_demo_publishes_every_topic_with_its_type_and_sane_values(ros2, tmp_path):
-    rows = [r for r in session_topics(2, THIMBLES, THIMBLES) if r.name != "/tf"]
-    probe = ros2.probe("listen", "240", *[f"{r.name}={r.type}" for r in rows])
-    probe.ready()
-    t_start = time.time_ns()
-    demo = subprocess.Popen(ros2.host_cmd("demo", "--ros2", "--duration", "4", "--no-progress",
-                                     "--json", "--out", str(tmp_path / "demo")),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=ros2.env)
-    try:
-        out, err = demo.communicate(timeout=240)
-    finally:
-        if demo.poll() is None:
-            demo.kill()
-            demo.communicate()
-    assert demo.returncode == 0, err[-3000:]
-    t_end = time.time_ns()
-    seen = probe.result()
-    summary = json.loads(out)["summary"]
+def test_demo_publishes_every_topic_with_its_type_and_sane_values(demo_ros2) -> None:
+    rows, seen, summary = demo_ros2["rows"], demo_ros2["seen"], demo_ros2["summary"]
+    t_start, t_end = demo_ros2["t_start"], demo_ros2["t_end"]
     ros = summary["ros2"]
     assert ros["dropped_total"] == 0, ros
     assert ros["exit_code"] == 0 and ros["node"]["errors"] == 0, ros

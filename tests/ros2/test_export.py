@@ -1,13 +1,13 @@
-"""`thimble-host export`: a demo recording into a rosbag2 bag and a LeRobot v3.0 dataset, each
-read back by a reader that did not write it (mcap-ros2-support's decoder for the bag, which
-decodes with the message definitions stored in the bag; pyarrow and json for the dataset),
-with the same counts, times and values; bad input refused with exit 2 and nothing changed."""
+"""`thimble-host export` (here beside the ROS 2 tests to share their demo run): a demo
+recording into a rosbag2 bag and a LeRobot v3.0 dataset, each read back by a reader that did
+not write it (mcap-ros2-support's decoder for the bag, which decodes with the message
+definitions stored in the bag; pyarrow and json for the dataset), with the same counts, times
+and values; bad input refused with exit 2 and nothing changed."""
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
 import warnings
@@ -27,15 +27,10 @@ def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]
 
 
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory) -> Path:
-    """`thimble-host demo --duration 2`: its recording (real thimble services, MuJoCo)."""
-    d = tmp_path_factory.mktemp("exp")
-    r = subprocess.run([sys.executable, "-m", "host.cli.main", "demo", "--duration", "2",
-                        "--no-progress", "--json", "--out", str(d / "demo")],
-                       capture_output=True, text=True, timeout=300,
-                       env={**os.environ, "HOME": str(d)})
-    assert r.returncode == 0, r.stderr[-3000:]
-    return d / "demo" / "demo.mcap"
+def demo(demo_ros2) -> Path:
+    """The recording of `thimble-host demo --ros2 --duration 4` (conftest: shared with the
+    bridge's test; real thimble services, MuJoCo)."""
+    return Path(demo_ros2["recording"])
 
 
 def _ns(origin: int, t: float) -> int:
