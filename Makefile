@@ -8,7 +8,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
 .PHONY: demo test soak env lint experiments wiring wiring-check lock clean sshd deploy pi-check \
-	mcap-node node browser systemd-analyze test-tools
+	mcap-node node browser systemd-analyze test-tools ros2-env
 
 # `make test` installs, as root on a fresh Debian 12 machine, the Debian packages its tests
 # need, each only when its tool is missing, at a pinned version (the candidate, with a loud
@@ -38,7 +38,7 @@ env: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/thimble-host demo
 
-test-tools: sshd mcap-node browser systemd-analyze
+test-tools: sshd mcap-node browser systemd-analyze ros2-env
 
 # Two phases (conftest.py): every test but the real-time ones on 2 xdist workers, then the
 # real-time ones (`realtime` marker) with nothing else of the suite beside them: those that
@@ -86,6 +86,21 @@ $(MCAP_NODE_STAMP): $(MCAP_NODE)/package.json $(MCAP_NODE)/package-lock.json | n
 
 mcap-node: $(MCAP_NODE_STAMP)
 
+# The ROS 2 node's own venv (docs/ros2.md): rclpy, Fast DDS and the message packages, ROS 2
+# Kilted wheels from PyPI, at the exact versions of requirements-ros2.lock (complete, so
+# installed without resolving). `run|demo --ros2`, `thimble-host ros2 ...` and
+# `--operator ros2:...` run their ROS 2 node with this venv's python when the project's own
+# has no rclpy; tests/ros2 use it. Only `make test` and `make ros2-env` install it.
+ROS2_VENV := .venv-ros2
+ROS2_STAMP := $(ROS2_VENV)/.installed
+$(ROS2_STAMP): requirements-ros2.lock
+	test -x $(ROS2_VENV)/bin/python || $(PYTHON) -m venv $(ROS2_VENV)
+	$(ROS2_VENV)/bin/python -m pip install --quiet --disable-pip-version-check --no-deps \
+	  -r requirements-ros2.lock
+	touch $(ROS2_STAMP)
+
+ros2-env: $(ROS2_STAMP)
+
 # openssh-server with a policy-rc.d answering 101, so apt starts no sshd on port 22
 sshd:
 	@if [ -x /usr/sbin/sshd ]; then exit 0; fi; \
@@ -119,7 +134,7 @@ lock:
 	mv requirements.lock.new requirements.lock
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) $(ROS2_VENV) out .pytest_cache
 
 # the one-Pi service on arm64 Debian Bookworm (debootstrap + qemu-user-static/binfmt, root file
 # system cached per machine in /var/cache/pi-thimble/pi-check, or ~/.cache/pi-thimble as a user),
