@@ -145,7 +145,7 @@ class Gains:
     # [m, rad]
     integral_k_i: tuple[float, ...] = (1000.0, 1000.0, 1000.0, 10.0, 10.0, 10.0)
     integral_limit: tuple[float, ...] = (5.0, 5.0, 5.0, 0.5, 0.5, 0.5)
-    integral_band: tuple[float, ...] = (0.005, 0.05)
+    integral_band: tuple[float, float] = (0.005, 0.05)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "D_c", _vec(self.D_c, 6, "Gains.D_c"))
