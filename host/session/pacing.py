@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from host.session.histogram import DurationHistogram
 from host.session.steps import busy_figures, pace
 
 __all__ = ["Pacer", "LATE_S"]
@@ -41,7 +42,8 @@ class Pacer:
         self.longest_stall = 0.0
         self.late_ticks = 0
         self.stalls: list[tuple[float, float]] = []  # (session time, stall [s])
-        self.busy: list[float] = []  # work of each period, sleep excluded [s]
+        #: the work of each period, sleep excluded [s], in constant memory (histogram.py)
+        self.busy = DurationHistogram()
         self.wall0 = self._busy_t0 = self._pace0 = 0.0
 
     def start(self) -> None:
@@ -56,7 +58,7 @@ class Pacer:
         the period's work [s] (sleep excluded)."""
         now = self._clock()
         busy = now - self._busy_t0
-        self.busy.append(busy)
+        self.busy.add(busy)
         if self.realtime:
             lag = now - self._pace0 - t
             sleep_s, stall_s = pace(lag, self.jitter_s)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-import numpy as np
+from host.session.histogram import DurationHistogram
 
 __all__ = ["STAGES", "Stages"]
 
@@ -40,7 +40,8 @@ class Stages:
 
     def __init__(self) -> None:
         self.acc = dict.fromkeys(STAGES, 0.0)  #: the current period's sums [s]
-        self.history: dict[str, list[float]] = {k: [] for k in STAGES}
+        #: each stage's sums per pacing period, in constant memory (histogram.py)
+        self.history = {k: DurationHistogram() for k in STAGES}
         self.control_periods = 0
 
     def add(self, stage: str, seconds: float) -> None:
@@ -52,7 +53,7 @@ class Stages:
         acc = self.acc
         acc["other"] = max(0.0, busy_s - sum(v for k, v in acc.items() if k != "other"))
         for k, v in acc.items():
-            self.history[k].append(v)
+            self.history[k].add(v)
             acc[k] = 0.0
         self.control_periods += control_periods
 
@@ -60,11 +61,11 @@ class Stages:
         n = max(1, self.control_periods)
         per: dict[str, dict[str, float]] = {}
         total = {}
-        for k, vals in self.history.items():
-            a = np.asarray(vals) if vals else np.zeros(1)
-            total[k] = float(a.sum())
+        for k, h in self.history.items():
+            total[k] = h.total
+            p99 = h.percentile(99) if h.count else 0.0
             per[k] = {"us_per_control_period": round(1e6 * total[k] / n, 2),
-                      "p99_ms_per_pacing_period": round(1e3 * float(np.percentile(a, 99)), 3)}
+                      "p99_ms_per_pacing_period": round(1e3 * p99, 3)}
         core = total["team"] + total["law"]
         book = sum(v for k, v in total.items() if k not in ("team", "law"))
         return {"stages": per, "control_periods": self.control_periods,

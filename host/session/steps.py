@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from host.operators.base import OperatorSample, is_stale
+from host.session.histogram import DurationHistogram
 
 __all__ = ["finger_velocities", "engage_update", "squeeze_forces", "thimble_frames",
            "pad_offset", "OperatorWatch", "operator_status", "pace", "busy_figures"]
@@ -26,17 +27,17 @@ def pace(lag_s: float, jitter_s: float) -> tuple[float, float]:
     return 0.0, (lag_s if lag_s > jitter_s else 0.0)
 
 
-def busy_figures(busy: list[float], period_s: float) -> dict[str, float]:
-    """How much of each pacing period the loop worked: p50 / p99 / max [ms] and the mean share
-    of the period (``duty``; above 1 the loop cannot keep real time on this machine)."""
-    if not busy:
+def busy_figures(busy: DurationHistogram, period_s: float) -> dict[str, float]:
+    """How much of each pacing period the loop worked: p50 / p99 [ms] (to the histogram's
+    1 %), the exact max [ms] and the mean share of the period (``duty``; above 1 the loop
+    cannot keep real time on this machine)."""
+    if not busy.count:
         return {"p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan, "duty": math.nan,
                 "periods": 0, "period_ms": 1e3 * period_s}
-    b = np.asarray(busy) * 1e3
-    p50, p99 = np.percentile(b, [50, 99])
-    return {"p50_ms": round(float(p50), 3), "p99_ms": round(float(p99), 3),
-            "max_ms": round(float(b.max()), 3),
-            "duty": round(float(b.mean()) / (1e3 * period_s), 3), "periods": int(b.size),
+    return {"p50_ms": round(1e3 * busy.percentile(50), 3),
+            "p99_ms": round(1e3 * busy.percentile(99), 3),
+            "max_ms": round(1e3 * busy.max, 3),
+            "duty": round(busy.mean() / period_s, 3), "periods": busy.count,
             "period_ms": round(1e3 * period_s, 3)}
 
 

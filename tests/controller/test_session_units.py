@@ -339,9 +339,31 @@ def test_pacing_makes_up_jitter_and_not_stalls() -> None:
 
 
 def test_busy_figures_of_the_pacing_periods() -> None:
+    from host.session.histogram import DurationHistogram
     from host.session.steps import busy_figures
 
-    b = busy_figures([0.002, 0.004, 0.006, 0.008], 0.01)
+    h = DurationHistogram()
+    for v in (0.002, 0.004, 0.006, 0.008):
+        h.add(v)
+    b = busy_figures(h, 0.01)
     assert b["duty"] == 0.5 and b["max_ms"] == 8.0 and b["periods"] == 4
-    assert b["p50_ms"] == 5.0 and b["period_ms"] == 10.0
-    assert busy_figures([], 0.01)["periods"] == 0
+    assert b["p50_ms"] == pytest.approx(5.0, rel=0.01) and b["period_ms"] == 10.0
+    assert busy_figures(DurationHistogram(), 0.01)["periods"] == 0
+
+
+def test_duration_histogram_matches_numpy_within_its_resolution_in_constant_memory() -> None:
+    from host.session.histogram import DurationHistogram
+
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.lognormal(np.log(2e-3), 0.6, 20000), [0.0, 0.0, 0.25]])
+    h = DurationHistogram()
+    size = len(h.counts)
+    for v in x:
+        h.add(float(v))
+    assert len(h.counts) == size  # constant memory, however long the run
+    assert h.count == x.size and h.max == x.max()
+    assert h.mean() == pytest.approx(float(x.mean()), rel=1e-9)
+    for q in (1, 50, 90, 99, 99.9):
+        assert h.percentile(q) == pytest.approx(float(np.percentile(x, q)), rel=0.011), q
+    assert h.percentile(100) == 0.25 and h.percentile(0) == 0.0
+    assert math.isnan(DurationHistogram().percentile(50))  # nothing counted: no figure
