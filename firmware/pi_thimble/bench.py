@@ -37,13 +37,18 @@ import time
 from array import array
 from typing import TYPE_CHECKING, Any, Literal
 
+from pi_thimble import config as config_mod
+from pi_thimble.config import Config, ZenohLinkConfig
+from pi_thimble.hardware import Hardware, open_hardware
+from pi_thimble.links.base import Link
+from pi_thimble.links.zenoh_link import ZenohLink
 from pi_thimble.net import free_port
+from pi_thimble.protocol import Command, Mode, ModeReason, State
+from pi_thimble.service_setup import open_links
+from pi_thimble.zenoh_config import make_config
 
 if TYPE_CHECKING:
-    from pi_thimble.config import Config
     from pi_thimble.device import DeviceService, LoopStats
-    from pi_thimble.hardware import Hardware
-    from pi_thimble.links.base import Link
 
 
 def percentile(xs: list[float], q: float) -> float:
@@ -59,9 +64,9 @@ def run_bench(config_path: str | None = None,
               seconds: float = 10.0, rate_hz: float = 100.0,
               realtime_priority: int | None = None) -> dict[str, Any]:
     """Run the loop for ``seconds`` with a command peer; return the figures."""
+    # the device service loads numpy and the CLI imports this module:
+    # deferred so that --help stays light
     from pi_thimble.device import DeviceService
-    from pi_thimble.hardware import open_hardware
-    from pi_thimble.service_setup import open_links
 
     cfg, endpoint = _bench_config(config_path, hardware, rate_hz, realtime_priority)
     hw = open_hardware(cfg)
@@ -85,9 +90,6 @@ def _bench_config(config_path: str | None, hardware: Literal["pi", "emulated"] |
                   rate_hz: float, realtime_priority: int | None) -> tuple[Config, str]:
     """The config at ``config_path`` with the bench's rate, backend and one Zenoh link
     listening on a free loopback port; and that endpoint."""
-    from pi_thimble import config as config_mod
-    from pi_thimble.config import ZenohLinkConfig
-
     cfg = config_mod.load(config_path)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -203,10 +205,6 @@ def _figures(cfg: Config, rate_hz: float, service: DeviceService, base: LoopStat
 def run_zenoh_floor(seconds: float = 10.0, rate_hz: float = 100.0) -> dict[str, Any]:
     """CPU of a device-role ZenohLink alone: the bench's peer sends commands at ``rate_hz``,
     the callback only counts them, and a fixed State is published every period [% of a core]."""
-    from pi_thimble.links.zenoh_link import ZenohLink
-    from pi_thimble.protocol import Mode, ModeReason, State
-    from pi_thimble.zenoh_config import make_config
-
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     got = [0]
 
@@ -254,10 +252,6 @@ def run_zenoh_floor(seconds: float = 10.0, rate_hz: float = 100.0) -> dict[str, 
 def peer_main(argv: list[str]) -> int:
     """The command peer: sends a slow press-and-tilt pattern at ``--rate``; prints counts."""
     import signal
-
-    from pi_thimble.links.zenoh_link import ZenohLink
-    from pi_thimble.protocol import Command, State
-    from pi_thimble.zenoh_config import make_config
 
     p = argparse.ArgumentParser(prog="pi_thimble.bench --peer")
     p.add_argument("--peer", action="store_true")

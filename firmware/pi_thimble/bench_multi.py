@@ -32,7 +32,12 @@ import time
 from array import array
 from typing import Any
 
+from pi_thimble import rig as rig_mod
 from pi_thimble.bench import free_port, percentile
+from pi_thimble.links.zenoh_link import ZenohLink
+from pi_thimble.protocol import Mode, ModeReason, State
+from pi_thimble.zenoh_config import make_config
+from pi_thimble.zenoh_session import open_session
 
 
 def _rig_doc(n: int, endpoint: str, rate_hz: float, realtime_priority: int) -> dict[str, Any]:
@@ -73,11 +78,6 @@ def _stop(peers: list[subprocess.Popen[str]]) -> list[dict[str, Any]]:
 
 
 def _floor(n: int, seconds: float, rate_hz: float) -> dict[str, Any]:
-    from pi_thimble.links.zenoh_link import ZenohLink
-    from pi_thimble.protocol import Mode, ModeReason, State
-    from pi_thimble.zenoh_config import make_config
-    from pi_thimble.zenoh_session import open_session
-
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     got = [0] * n
     with open_session(make_config(mode="peer", listen=[endpoint])) as session:
@@ -119,7 +119,8 @@ def _floor(n: int, seconds: float, rate_hz: float) -> dict[str, Any]:
 
 
 def _service(n: int, seconds: float, rate_hz: float, realtime_priority: int) -> dict[str, Any]:
-    from pi_thimble import rig as rig_mod
+    # the multi-thimble service loads numpy and the CLI imports this module:
+    # deferred so that --help stays light
     from pi_thimble.multi import MultiService, open_rig_hardware, rig_links
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"

@@ -22,8 +22,12 @@ from pathlib import Path
 from typing import Any
 
 from pi_thimble import kinematics, limits
+from pi_thimble import rig as rig_mod
+from pi_thimble.atomic import atomic_write
+from pi_thimble.calibration_guard import backup_existing
 from pi_thimble.config import Config
 from pi_thimble.errors import ConfigError
+from pi_thimble.hardware import open_hardware
 
 TRIM_STEP_US = (1.0, 10.0, 50.0)  #: trim: fine, normal, coarse steps [µs]
 DIRECTION_PROBE_US = 100.0  #: trim: the direction test moves this far from the centre [µs]
@@ -76,8 +80,6 @@ class Jogger:
 
 
 def _open(cfg: Config) -> Any:
-    from pi_thimble.hardware import open_hardware
-
     return open_hardware(cfg)
 
 
@@ -302,10 +304,6 @@ def save_trim(path: Path, cfg: Config, centres: list[float], dirs: list[int]) ->
     """Write ``geometry.center_us`` / ``direction`` of this thimble into the config file
     (its ``[thimbles.geometry]`` in a rig), after checking that the result loads; the previous
     file is kept as ``<name>.<UTC time>.bak``. Returns the backup's path."""
-    from pi_thimble import rig as rig_mod
-    from pi_thimble.atomic import atomic_write
-    from pi_thimble.calibration_guard import backup_existing
-
     text = path.read_text("utf-8")
     lines = text.splitlines(keepends=True)
     if lines and not lines[-1].endswith("\n"):

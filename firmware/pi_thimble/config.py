@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from pi_thimble import defaults
+from pi_thimble import security as sec
 from pi_thimble.errors import ConfigError
 
 #: Where the shipped defaults live (inside the package).
@@ -424,8 +425,6 @@ def _link_security(t: _Table, endpoints: tuple[str, ...], base_dir: Path | None
     needs the table and tls/ (or quic/) endpoints only; "none" off loopback logs a loud
     WARNING (every load: `pi-thimble run` and `pi-thimble check`).
     """
-    from pi_thimble import security as sec
-
     has_tls = t.has("tls")
     raw = t.raw("security", None)
     if raw is None:
@@ -657,13 +656,13 @@ def build_dataclass(cls: type, t: _Table) -> Any:
 
 
 def _geometry(t: _Table) -> Any:
-    from pi_thimble.kinematics import PlatformGeometry
+    from pi_thimble.kinematics import PlatformGeometry  # numpy: deferred (every CLI loads config)
 
     return build_dataclass(PlatformGeometry, t)
 
 
 def _limits(t: _Table) -> Any:
-    from pi_thimble.limits import DeviceLimits
+    from pi_thimble.limits import DeviceLimits  # numpy: deferred (every CLI loads config)
 
     return build_dataclass(DeviceLimits, t)
 

@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from pi_thimble import buses
 from pi_thimble.config import AdcConfig, Config, ServoConfig
 from pi_thimble.drivers.adc import ADS1115, MCP3008, Adc
 from pi_thimble.drivers.servo import PCA9685, LgpioServo, Maestro, ServoOutput
@@ -161,8 +162,6 @@ def open_pi_buses(a: AdcConfig, s: ServoConfig, closers: list[Callable[[], None]
     I2C bus(es) (one per bus number, shared by both), the serial port or the GPIO chip; each
     one's close is appended to ``closers`` as it opens (so a failure half-way closes what
     opened)."""
-    from pi_thimble import buses
-
     i2c_by_bus: dict[int, Any] = {}
 
     def i2c(n: int) -> Any:
@@ -207,6 +206,8 @@ def open_pi(cfg: Config, clock: Callable[[], float] = time.monotonic) -> Hardwar
 
 def open_emulated(cfg: Config, clock: Callable[[], float] = time.monotonic) -> Hardware:
     """The real drivers over the chip emulators and the thimble physics."""
+    # the emulator (chip emulators, numpy physics), for the emulated backend only, is
+    # deferred: a Pi's service never imports it
     from pi_thimble.emulator.device import EmulatedThimble
 
     emu = EmulatedThimble(cfg, seed=cfg.hardware.emulator.seed,

@@ -55,6 +55,10 @@ from array import array
 from collections.abc import Callable
 from typing import Any
 
+from pi_thimble import config as config_mod
+from pi_thimble.hardware import open_hardware
+from pi_thimble.links.zenoh_link import ZenohLink
+from pi_thimble.zenoh_config import make_config
 from pi_thimble.zenoh_session import settle_after_close
 
 log = logging.getLogger(__name__)
@@ -384,11 +388,9 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=a.log_level.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     sched = set_process_realtime(a.realtime)  # first: every later thread inherits it
-    from pi_thimble import config as config_mod
+    # the device loads numpy, whose BLAS threads start on import, so its import is
+    # deferred until after set_process_realtime: they inherit its policy
     from pi_thimble.device import DeviceService
-    from pi_thimble.hardware import open_hardware
-    from pi_thimble.links.zenoh_link import ZenohLink
-    from pi_thimble.zenoh_config import make_config
 
     cfg = config_mod.load(a.config)
     if a.hardware is not None:

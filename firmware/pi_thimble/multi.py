@@ -31,7 +31,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
-from pi_thimble import __version__
+from pi_thimble import __version__, kinematics, security, zenoh_config
 from pi_thimble.config import Config, ZenohLinkConfig
 from pi_thimble.device import (
     MAX_JITTER_SAMPLES,
@@ -39,9 +39,21 @@ from pi_thimble.device import (
     set_switch_interval,
     set_timer_slack,
 )
-from pi_thimble.errors import ThimbleError
+from pi_thimble.drivers.servo import PCA9685, LgpioServo, Maestro
+from pi_thimble.errors import BusError, DriverError, ThimbleError
 from pi_thimble.hardware import Buses, Hardware, close_all, make_adc, open_pi_buses
+from pi_thimble.links.zenoh_link import ZenohLink
 from pi_thimble.rig import Rig
+from pi_thimble.rig_guard import IdGuard
+from pi_thimble.safety import SAFE_POSE
+from pi_thimble.service_setup import (
+    StoppingNotice,
+    install_stop_signals,
+    load_calibration,
+    run_loop_thread,
+    zenoh_section,
+)
+from pi_thimble.zenoh_session import open_session
 
 log = logging.getLogger(__name__)
 
@@ -79,8 +91,6 @@ class RigHardware:
 def _servo_views(cfgs: Sequence[Config], i2c: Any, stream: Any, pwm: Any) -> list[Any]:
     """One servo driver per thimble on the shared chip: the first initialises it, the others
     only claim their channels (the chip keeps running)."""
-    from pi_thimble.drivers.servo import PCA9685, LgpioServo, Maestro
-
     out: list[Any] = []
     every = [ch for c in cfgs for ch in c.hardware.servos.channels]
     for c in cfgs:
@@ -133,8 +143,9 @@ def _open_emulated_chips(rig: Rig, clock: Callable[[], float],
                          emus: list[Any]) -> tuple[Any, Buses]:
     """The rig's shared emulated chips and one emulated thimble (physics) per thimble on them
     (appended to ``emus``); returns (the shared chips, their buses)."""
+    # deferred: the emulator is loaded only for the emulated backend; a Pi never imports it
     from pi_thimble.emulator.device import EmulatedThimble
-    from pi_thimble.emulator.rig import SharedChips
+    from pi_thimble.emulator.rig import SharedChips  # deferred: as the line above
 
     shared = SharedChips(rig.shared, clock=clock)
     closers.append(shared.close)
@@ -238,10 +249,6 @@ class MultiService:
 
     def _shutdown(self) -> None:
         """Every thimble to its safe pose at once (ramped, still publishing), then release."""
-        from pi_thimble import kinematics
-        from pi_thimble.errors import BusError, DriverError
-        from pi_thimble.safety import SAFE_POSE
-
         safe = kinematics.Pose(*SAFE_POSE)
         now = self.clock()
         log.info("shutting down: ramping every thimble to its safe pose")
@@ -278,8 +285,6 @@ class MultiService:
 def _rig_acl(rig: Rig, lc: ZenohLinkConfig) -> dict[str, Any]:
     """The device ACL of the shared session: every thimble's command key may be put on by the
     commanders (one :func:`pi_thimble.security.device_acl` per id, merged)."""
-    from pi_thimble import security
-
     acl = security.device_acl(lc.prefix, rig.shared.device.id, lc.acl.command_from)
     for rule in acl["rules"]:
         if rule["id"] == "cmd-in":
@@ -298,11 +303,6 @@ def rig_links(rig: Rig, args: argparse.Namespace | None,
     settled; a failing close is logged)."""
     import zenoh
 
-    from pi_thimble import zenoh_config
-    from pi_thimble.links.zenoh_link import ZenohLink
-    from pi_thimble.service_setup import zenoh_section as _zenoh_section
-    from pi_thimble.zenoh_session import open_session
-
     def closing_failed(exc: Exception) -> None:
         log.warning("closing zenoh session: %s", exc)
 
@@ -312,7 +312,7 @@ def rig_links(rig: Rig, args: argparse.Namespace | None,
         try:
             for i, lc in enumerate(first.links):
                 assert isinstance(lc, ZenohLinkConfig)  # rig.py refuses others with several
-                section = {**_zenoh_section(lc),
+                section = {**zenoh_section(lc),
                            **zenoh_config.device_section(lc, first.device.id)}
                 zc = zenoh_config.config_from(args if i == 0 else None, section)
                 if lc.security == "mtls" and lc.acl.enabled:
@@ -341,17 +341,9 @@ def run_rig(rig: Rig, args: argparse.Namespace | None, *, duration: float | None
             install_signals: bool = True, notifier: Any = None) -> MultiService:
     """`pi-thimble run` for a ``[[thimbles]]`` config: hardware once, links on one session,
     the loop on its own thread until a signal (or ``duration``). Returns the stopped service."""
-    from pi_thimble.rig_guard import IdGuard
-    from pi_thimble.service_setup import (
-        StoppingNotice,
-        install_stop_signals,
-        run_loop_thread,
-    )
-    from pi_thimble.service_setup import load_calibration as _load_calibration
-
     _stopping = StoppingNotice(notifier)
 
-    cals = [_load_calibration(c) for c in rig.thimbles]
+    cals = [load_calibration(c) for c in rig.thimbles]
     hw = open_rig_hardware(rig)
     guards: list[Any] = []
     try:

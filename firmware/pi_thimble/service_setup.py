@@ -10,8 +10,13 @@ import logging
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+from pi_thimble import zenoh_config
 from pi_thimble.config import CanLinkConfig, Config, SerialLinkConfig, ZenohLinkConfig
+from pi_thimble.errors import ThimbleError
 from pi_thimble.links.base import Link
+from pi_thimble.links.can_link import CanLink
+from pi_thimble.links.serial_link import SerialLink
+from pi_thimble.links.zenoh_link import ZenohLink
 
 if TYPE_CHECKING:
     from pi_thimble.device import DeviceService
@@ -29,7 +34,7 @@ def zenoh_section(link: ZenohLinkConfig) -> dict[str, Any]:
 
 def load_calibration(cfg: Config, *, quiet: bool = False) -> FsrCalibration | None:
     """The calibration file if there is one (None: nominal); ConfigError if it is broken."""
-    from pi_thimble import fsr
+    from pi_thimble import fsr  # numpy: deferred (the CLI imports this module; --help stays light)
 
     p = cfg.calibration_path
     if not p.exists():
@@ -51,16 +56,12 @@ def open_links(cfg: Config, args: argparse.Namespace | None,
 
     Zenoh command-line flags (``--mode/--connect/--listen``) override the first Zenoh link.
     """
-    from pi_thimble import zenoh_config
-
     links: list[Link] = []
     first_zenoh = True
     try:
         for lc in cfg.links:
             link: Link
             if isinstance(lc, ZenohLinkConfig):
-                from pi_thimble.links.zenoh_link import ZenohLink
-
                 section = {**zenoh_section(lc),  # + mutual TLS and the device's ACL
                            **zenoh_config.device_section(lc, cfg.device.id)}
                 zc = zenoh_config.config_from(args if first_zenoh else None, section)
@@ -69,13 +70,9 @@ def open_links(cfg: Config, args: argparse.Namespace | None,
                 log.info("zenoh link: %s under %s/thimble/%d", _endpoints_of(zc), lc.prefix,
                          cfg.device.id)
             elif isinstance(lc, SerialLinkConfig):
-                from pi_thimble.links.serial_link import SerialLink
-
                 link = SerialLink(lc.url, role="device", device_id=cfg.device.id, baud=lc.baud)
             else:
                 assert isinstance(lc, CanLinkConfig)
-                from pi_thimble.links.can_link import CanLink
-
                 link = CanLink(lc.channel, role="device", device_id=cfg.device.id,
                                interface=lc.interface, bitrate=lc.bitrate)
             service.attach(link)
@@ -133,8 +130,6 @@ def run_loop_thread(run: Callable[[], Any]) -> None:
     """Run the device loop on its own thread (so that signals reach this one) and wait for it;
     a loop that crashed is logged and raised as ThimbleError after the loop's own clean-up."""
     import threading
-
-    from pi_thimble.errors import ThimbleError
 
     crashed: list[BaseException] = []
 

@@ -30,7 +30,8 @@ from pi_thimble.errors import LinkError, ThimbleError
 from pi_thimble.links import open_link
 from pi_thimble.links.base import Link
 from pi_thimble.links.zenoh_link import ZenohLink
-from pi_thimble.protocol import Command, Info, InfoRequest, State
+from pi_thimble.protocol import Command, Info, InfoRequest, Reject, State
+from pi_thimble.rig_guard import IdGuard
 
 from host.bridge.discovery import via_key
 
@@ -228,9 +229,7 @@ class Bridge:
             via_key(self.prefix, self.device_id, self.kind))
         zlink = ZenohLink(self.session, self.prefix, "device", self.device_id,
                           on_message=self._from_zenoh, info_provider=self._info_provider)
-        from pi_thimble.rig_guard import IdGuard  # duplicate ids
-
-        guard = IdGuard.attach(zlink, self)
+        guard = IdGuard.attach(zlink, self)  # duplicate ids refused
         with self._lock:
             self._via, self._zlink = via, zlink
             self._guard = guard
@@ -265,8 +264,6 @@ class Bridge:
 
     @staticmethod
     def _wrong_id_count(dev: Link) -> int:
-        from pi_thimble.protocol import Reject
-
         return int(dev.rejected_counts()[int(Reject.WRONG_DEVICE)])
 
     @property

@@ -31,6 +31,7 @@ from typing import Any
 
 from pi_thimble.defaults import COMMAND_TTL_S
 from pi_thimble.errors import ConfigError, LinkError, RunError
+from pi_thimble.links import open_link
 from pi_thimble.links.base import Link
 from pi_thimble.protocol import (
     PROTOCOL_VERSION,
@@ -196,8 +197,6 @@ class ThimbleClient:
     def open(cls, url: str, device_id: int, *, ttl: float = COMMAND_TTL_S, stale_after: float = 0.1,
              **link_kw: Any) -> ThimbleClient:
         """Open a host-role link by URL (``zenoh``, ``serial://…``, ``can://…``) and wrap it."""
-        from pi_thimble.links import open_link
-
         link = open_link(url, "host", device_id, **link_kw)
         return cls(link, ttl=ttl, stale_after=stale_after, owns_link=True)
 

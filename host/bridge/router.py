@@ -20,6 +20,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from pi_thimble.errors import ConfigError
+from pi_thimble.zenoh_config import config_from
+
 from host.errors import BridgeError
 
 log = logging.getLogger(__name__)
@@ -52,9 +55,6 @@ def router_config(args: argparse.Namespace | None,
     on :data:`DEFAULT_LISTEN`. Raises RouterError.
     """
     import json
-
-    from pi_thimble.errors import ConfigError
-    from pi_thimble.zenoh_config import config_from
 
     mode = getattr(args, "mode", None) if args is not None else None
     sec = dict(section or {})

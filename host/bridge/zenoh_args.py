@@ -7,6 +7,7 @@ import argparse
 from typing import Any
 
 from pi_thimble.config import ZenohLinkConfig
+from pi_thimble.zenoh_config import config_from
 
 __all__ = ["DEFAULT_PREFIX", "DEVICE_ENDPOINTS", "zenoh_config", "uses_tls"]
 
@@ -20,8 +21,6 @@ def zenoh_config(args: argparse.Namespace, *, connect: tuple[str, ...] = (),
                  listen: tuple[str, ...] = ()) -> Any:
     """The session config from the Zenoh flags; when none of --connect, --listen and
     --zenoh-config is given, ``connect`` / ``listen`` are used (multicast stays off)."""
-    from pi_thimble.zenoh_config import config_from
-
     if args.connect is None and args.listen is None and args.zenoh_config is None:
         if uses_tls(args):  # the same default endpoints, over mutual TLS
             connect = tuple(_as_tls(e) for e in connect)

@@ -32,7 +32,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from pi_thimble.buses import open_serial
 from pi_thimble.config import Config, FaultSwitches, parse_faults, truth_path
+from pi_thimble.emulator import chips
 from pi_thimble.emulator.physics import FsrParams, ThimblePhysics, draw_finger
 from pi_thimble.emulator.truth import TruthRow, TruthWriter
 from pi_thimble.errors import ConfigError
@@ -57,8 +59,6 @@ class EmulatedThimble:
 
     def __init__(self, cfg: Config, seed: int = 0, faults: FaultSwitches | None = None,
                  clock: Callable[[], float] = time.monotonic, shared: Any = None) -> None:
-        from pi_thimble.emulator import chips
-
         # --- one-Pi rig: ``shared`` (pi_thimble.emulator.rig.SharedChips) owns the chips ---
         self._shared = shared
         # --- end one-Pi rig ---
@@ -114,8 +114,6 @@ class EmulatedThimble:
             self._chips.append(self.pca)
             self._pulses: Callable[[], list[float | None]] = self._pca_pulses
         elif s.driver == "maestro":
-            from pi_thimble.buses import open_serial
-
             self.maestro = chips.MaestroPty()
             self._chips.append(self.maestro)
             self.stream = open_serial(self.maestro.path, s.baud)

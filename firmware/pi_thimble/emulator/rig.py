@@ -15,8 +15,11 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from pi_thimble.buses import open_serial
 from pi_thimble.config import Config
+from pi_thimble.emulator import chips
 from pi_thimble.emulator.cpu import CpuMeter
+from pi_thimble.emulator.device import close_chips
 
 log = logging.getLogger(__name__)
 
@@ -25,8 +28,6 @@ class SharedChips:
     """The chip emulators of one rig, built from the shared ``[hardware]`` of ``cfg``."""
 
     def __init__(self, cfg: Config, clock: Callable[[], float] = time.monotonic) -> None:
-        from pi_thimble.emulator import chips
-
         a, s = cfg.hardware.adc, cfg.hardware.servos
         self.clock = clock
         self._analog: dict[int, Callable[[int], float]] = {}
@@ -52,8 +53,6 @@ class SharedChips:
                 self.i2c.attach(s.i2c_address, self.pca)
                 self.chips.append(self.pca)
             elif s.driver == "maestro":
-                from pi_thimble.buses import open_serial
-
                 self.maestro = chips.MaestroPty(n_channels=24)
                 self.chips.append(self.maestro)
                 self.stream = open_serial(self.maestro.path, s.baud)
@@ -86,7 +85,6 @@ class SharedChips:
         if self.stream is not None:
             self.stream.close()
             self.stream = None
-        from pi_thimble.emulator.device import close_chips
 
         close_chips(self.chips)
         self.chips = []

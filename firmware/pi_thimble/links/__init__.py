@@ -11,6 +11,10 @@ from typing import Any
 
 from pi_thimble.errors import ConfigError
 from pi_thimble.links.base import Link, LinkStats, Received, Role
+from pi_thimble.links.can_link import CanLink
+from pi_thimble.links.serial_link import SerialLink
+from pi_thimble.links.zenoh_link import ZenohLink
+from pi_thimble.zenoh_config import make_config
 
 URL_FORMS = (
     "zenoh",
@@ -31,13 +35,9 @@ def open_link(url: str, role: Role, device_id: int, **kw: Any) -> Link:
     if not isinstance(url, str):
         raise ConfigError("link", url, "; ".join(URL_FORMS))
     if url == "zenoh" or url.startswith("zenoh:"):
-        from pi_thimble.links.zenoh_link import ZenohLink
-
         target = kw.pop("session", None) or kw.pop("config", None)
         endpoint = url[len("zenoh:"):].lstrip("/") if url.startswith("zenoh:") else ""
         if target is None:
-            from pi_thimble.zenoh_config import make_config
-
             target = make_config(connect=[endpoint] if endpoint else ())
         elif endpoint:
             raise ConfigError("link", url, "an endpoint in the URL or a session/config, not both")
@@ -46,19 +46,13 @@ def open_link(url: str, role: Role, device_id: int, **kw: Any) -> Link:
         port = url[len("serial://"):] if url.startswith("serial://") else url[len("serial:"):]
         if not port:
             raise ConfigError("link", url, "; ".join(URL_FORMS))
-        from pi_thimble.links.serial_link import SerialLink
-
         return SerialLink(port, role=role, device_id=device_id, **kw)
     if url.startswith(_PYSERIAL_SCHEMES) or url.startswith("/dev/"):
-        from pi_thimble.links.serial_link import SerialLink
-
         return SerialLink(url, role=role, device_id=device_id, **kw)
     if url.startswith("can://"):
         interface, _, channel = url[len("can://"):].partition("/")
         if not interface or not channel:
             raise ConfigError("link", url, "can://<interface>/<channel>")
-        from pi_thimble.links.can_link import CanLink
-
         return CanLink(channel, role=role, device_id=device_id, interface=interface, **kw)
     raise ConfigError("link", url, "; ".join(URL_FORMS))
 

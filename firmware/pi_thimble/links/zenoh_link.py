@@ -42,6 +42,7 @@ from pi_thimble.protocol import (
     encode,
     frame_version,
 )
+from pi_thimble.zenoh_config import make_config
 
 log = logging.getLogger(__name__)
 
@@ -99,8 +100,6 @@ class ZenohLink(Link):
             raise LinkError(f"zenoh prefix {prefix!r} gives an invalid key expression: {e}") from e
         try:
             if self._own:
-                from pi_thimble.zenoh_config import make_config
-
                 conf = session_or_config if session_or_config is not None else make_config()
                 self._session = zenoh.open(conf)
             else:
