@@ -781,7 +781,7 @@ class DeviceService:
         for link in self.links:
             try:
                 link.send(st)
-            except Exception as exc:  # a link problem must never stop the loop
+            except Exception as exc:  # noqa: BLE001 - a link problem must never stop the loop
                 log.warning("%s: could not send State: %s", link.describe(), exc)
         self.hw.state_published(st.seq, now)  # the emulator's ground truth (never read here)
 

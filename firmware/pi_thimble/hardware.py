@@ -34,7 +34,7 @@ def close_all(closers: Sequence[Callable[[], None]], *, quiet: bool = False) -> 
     for closer in reversed(closers):
         try:
             closer()
-        except Exception as exc:  # closing must not stop halfway
+        except Exception as exc:  # noqa: BLE001 - closing must not stop halfway
             if not quiet:
                 log.warning("closing hardware: %s", exc)
 

@@ -136,7 +136,7 @@ def run_loop_thread(run: Callable[[], Any]) -> None:
     def loop() -> None:
         try:
             run()
-        except BaseException as exc:  # reported below; the caller's finally releases hardware
+        except BaseException as exc:  # noqa: BLE001 - reported below; caller's finally releases
             crashed.append(exc)
 
     worker = threading.Thread(target=loop, name="pi-thimble-loop")

@@ -289,7 +289,7 @@ def _in_realtime_thread(prio: int, *args: Any, **kw: Any) -> dict[str, Any]:
         try:
             sched = set_process_realtime(prio)
             out.append(_run_latency(*args, **kw, realtime=prio, sched=sched))
-        except BaseException as exc:  # re-raised on the caller's thread
+        except BaseException as exc:  # noqa: BLE001 - re-raised on the caller's thread
             out.append(exc)
 
     t = threading.Thread(target=body, name="bench-latency-rt")

@@ -341,7 +341,7 @@ def close_chips(chips: Any) -> None:
         if close is not None:
             try:
                 close()
-            except Exception as exc:  # keep closing the others
+            except Exception as exc:  # noqa: BLE001 - logged; keep closing the others
                 log.warning("closing %r: %s", chip, exc)
 
 

@@ -253,7 +253,7 @@ class ZenohLink(Link):
                 return True
             except ProtocolError:
                 raise
-            except Exception as e:  # session closed or transport refused: count, not raise
+            except Exception as e:  # noqa: BLE001 - session closed or transport refused: False
                 log.debug("%s: send failed: %s", self.describe(), e)
                 return False
         try:
@@ -270,7 +270,7 @@ class ZenohLink(Link):
             return True
         except ProtocolError:
             raise
-        except Exception as e:  # session closed or transport refused: count, do not raise
+        except Exception as e:  # noqa: BLE001 - session closed or transport refused: False
             log.debug("%s: send failed: %s", self.describe(), e)
             return False
 
