@@ -18,15 +18,19 @@ GOAL_P99_US = 1000.0
 GOAL_OVERHEAD = 1.5
 GOAL_MAX_US = 3000.0
 GOAL_MAX_SECONDS = 600.0  #: the issue asks for the maximum over a run this long [s]
-#: the command pattern: per-command steps far below the device's rate limits (8 rad/s and
-#: 0.1 m/s by default allow 0.16 mrad and 1.6 µm within 20 µs), so that no command is held
-#: back even when it is applied right after the device's own period; every command changes
-#: the pose, hence the pulses, hence writes the servo chip
+#: the command pattern: every command must change what the servo chip sends, and the chip
+#: sends whole counts (a PCA9685 count is 4.88 µs, about 0.085 mm of platform travel; the
+#: device rounds the three channels jointly and writes the chip only when a count changes).
+#: So d alternates between two heights ``PATTERN_D_M`` apart (1.4 counts: every command moves
+#: each channel by one count at least), within the 0.1 m/s rate limit when the command comes
+#: 1.2 ms or more after the device's previous drive; one closer to it is held back (applied
+#: in part, which still changes a count, and counted as ``commands_held_back``). The tilt
+#: turns in slow circles beside it.
 PATTERN_TILT_RAD = 0.05  #: amplitude of α and β [rad]
 PATTERN_TILT_N = 2000  #: commands per tilt cycle (step ≤ 2π·0.05/2000 = 0.16 mrad)
-PATTERN_D0_M = 0.002  #: mean displacement [m]
-PATTERN_D_M = 0.001  #: displacement amplitude [m]
-PATTERN_D_N = 4000  #: commands per displacement cycle (step ≤ 1.6 µm)
+PATTERN_D0_M = 0.002  #: the lower height [m]
+PATTERN_D_M = 0.00012  #: the step between the two heights [m]
+PATTERN_D_N = 2  #: commands per displacement cycle (a square wave)
 
 
 def percentile(xs: Sequence[float] | np.ndarray, q: float) -> float:
@@ -122,19 +126,18 @@ def estimate_offset(t_send: Sequence[float] | np.ndarray, t_dev: Sequence[float]
 
 
 def command_pose(k: int) -> tuple[float, float, float]:
-    """The k-th command's (α [rad], β [rad], d [m]): slow circles in tilt and a slow press,
-    so consecutive commands differ a little (far below the rate limits) in every axis."""
+    """The k-th command's (α [rad], β [rad], d [m]): slow circles in tilt, d between its two
+    heights (module constants), so that every command changes the chip's counts."""
     ph = 2.0 * math.pi * k / PATTERN_TILT_N
-    pd = 2.0 * math.pi * k / PATTERN_D_N
     return (PATTERN_TILT_RAD * math.sin(ph), PATTERN_TILT_RAD * math.cos(ph),
-            PATTERN_D0_M + PATTERN_D_M * math.sin(pd))
+            PATTERN_D0_M + PATTERN_D_M * (k % PATTERN_D_N))
 
 
 def max_pattern_step(limits_tilt_rate: float, limits_d_rate: float) -> float:
     """The smallest time since the device's previous drive [s] at which the pattern's largest
     step is still within the rate limits (tilt rate [rad/s], d rate [m/s])."""
     tilt_step = PATTERN_TILT_RAD * 2.0 * math.pi / PATTERN_TILT_N
-    d_step = PATTERN_D_M * 2.0 * math.pi / PATTERN_D_N
+    d_step = PATTERN_D_M
     return max(tilt_step / limits_tilt_rate, d_step / limits_d_rate)
 
 

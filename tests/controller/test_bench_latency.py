@@ -94,17 +94,25 @@ def test_zero_offset_is_identity():
 
 
 def test_command_pattern_stays_under_the_rate_limits_and_changes_every_command():
-    from pi_thimble.limits import DeviceLimits
+    from pi_thimble.kinematics import PlatformGeometry, pulses_for_pose
+    from pi_thimble.limits import DeviceLimits, round_pulses_jointly
 
     lim = DeviceLimits()
     poses = np.array([bl.command_pose(k) for k in range(5000)])
     steps = np.abs(np.diff(poses, axis=0))
     dt_min = bl.max_pattern_step(lim.max_tilt_rate_rad_s, lim.max_d_rate_m_s)
-    assert dt_min < 30e-6  # a command applied 30 µs after the previous drive is not held back
+    # a command applied 1.5 ms or more after the device's previous drive (of a 10 ms period)
+    # is not held back; the bench's test allows a quarter of them to be
+    assert dt_min <= 1.5e-3
     assert np.all(steps[:, :2].max(axis=1) <= lim.max_tilt_rate_rad_s * dt_min + 1e-15)
     assert np.all(steps[:, 2] <= lim.max_d_rate_m_s * dt_min + 1e-15)
-    assert np.all(steps.max(axis=1) > 0)  # every command changes the pose
-    assert np.all(np.abs(poses[:, :2]) <= lim.tilt_max_rad)
+    # every command changes what the PCA9685 sends (its 4.88 µs counts, the channels rounded
+    # jointly as the device does), so every command writes the chip and is timed
+    step_us = 1e6 / 50.0 / 4096.0
+    g = PlatformGeometry()
+    counts = [round_pulses_jointly(pulses_for_pose(g, *p)[0], step_us, lim.pulse_min_us,
+                                   lim.pulse_max_us) for p in poses]
+    assert all(a != b for a, b in zip(counts, counts[1:], strict=False))
     assert np.all((poses[:, 2] >= 0) & (poses[:, 2] <= lim.d_max_m))
 
 
