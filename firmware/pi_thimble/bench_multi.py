@@ -143,7 +143,8 @@ def _service(n: int, seconds: float, rate_hz: float, realtime_priority: int) -> 
                 over0 = multi.overruns
                 for s in multi.services:
                     s.jitter_s = array("d")
-                emus = [v.emulator for v in hw.views]
+                emus = [v.emulator for v in hw.views if v.emulator is not None]
+                assert hw.shared is not None  # the bench runs over the emulated chips
                 meter = hw.shared.meter
                 e0 = sum(e.physics_cpu_s for e in emus)
                 m0 = meter.cpu_s

@@ -17,7 +17,7 @@ import math
 import re
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +27,7 @@ from pi_thimble.atomic import atomic_write
 from pi_thimble.calibration_guard import backup_existing
 from pi_thimble.config import Config
 from pi_thimble.errors import ConfigError
-from pi_thimble.hardware import open_hardware
+from pi_thimble.hardware import Hardware, open_hardware
 
 TRIM_STEP_US = (1.0, 10.0, 50.0)  #: trim: fine, normal, coarse steps [µs]
 DIRECTION_PROBE_US = 100.0  #: trim: the direction test moves this far from the centre [µs]
@@ -46,7 +46,7 @@ def _floats(text: str, n: int, field: str, what: str) -> list[float]:
 class Jogger:
     """One thimble's servos, moved through the limits."""
 
-    def __init__(self, cfg: Config, hw: Any, say: Callable[[str], None] = print) -> None:
+    def __init__(self, cfg: Config, hw: Hardware, say: Callable[[str], None] = print) -> None:
         self.cfg, self.hw, self.say = cfg, hw, say
         self.pulses: tuple[float, float, float] | None = None
 
@@ -64,7 +64,7 @@ class Jogger:
             self.say("  WARNING: outside the servos' travel: pulses saturated")
         return self.raw_pulses(ik)
 
-    def raw_pulses(self, pulses: Any) -> tuple[float, float, float]:
+    def raw_pulses(self, pulses: Iterable[float]) -> tuple[float, float, float]:
         lim = self.cfg.limits
         pr = limits.limit_pulses(list(pulses), lim.pulse_min_us, lim.pulse_max_us)
         p = (pr.pulses_us[0], pr.pulses_us[1], pr.pulses_us[2])
@@ -79,7 +79,7 @@ class Jogger:
         self.pose(0.0, 0.0, 0.0)
 
 
-def _open(cfg: Config) -> Any:
+def _open(cfg: Config) -> Hardware:
     return open_hardware(cfg)
 
 
@@ -139,7 +139,8 @@ class EmulatedObserver:
     """Stands in for the builder's eye on the emulator: the emulated horn's angle (is it at
     its mark?) and whether a pulse step pulls the wire in."""
 
-    def __init__(self, hw: Any) -> None:
+    def __init__(self, hw: Hardware) -> None:
+        assert hw.emulator is not None, "the emulated backend only"
         self.emu = hw.emulator
 
     def _settle(self) -> None:

@@ -23,11 +23,17 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from pi_thimble import defaults
 from pi_thimble import security as sec
 from pi_thimble.errors import ConfigError
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+    from pi_thimble.kinematics import PlatformGeometry
+    from pi_thimble.limits import DeviceLimits
 
 #: Where the shipped defaults live (inside the package).
 DEFAULT_CONFIG_NAME = "default.toml"
@@ -224,8 +230,8 @@ class Config:
     safety: SafetySection
     links: tuple[LinkConfig, ...]
     hardware: HardwareConfig
-    geometry: Any  #: pi_thimble.kinematics.PlatformGeometry
-    limits: Any  #: pi_thimble.limits.DeviceLimits
+    geometry: PlatformGeometry
+    limits: DeviceLimits
     fsr: FsrConfig
     calibration_path: Path
     source: str = "<defaults>"  #: where it was loaded from
@@ -625,7 +631,10 @@ def _fsr(t: _Table, loop_hz: float) -> FsrConfig:
     return out
 
 
-def build_dataclass(cls: type, t: _Table) -> Any:
+_D = TypeVar("_D", bound="DataclassInstance")
+
+
+def build_dataclass(cls: type[_D], t: _Table) -> _D:
     """Build a frozen dataclass of another module (geometry, limits) from a table.
 
     Unknown keys are errors; an integer where the default is a float becomes a float and lists
@@ -655,13 +664,13 @@ def build_dataclass(cls: type, t: _Table) -> Any:
         raise ConfigError(t.path, kw, f"valid {cls.__name__} fields ({exc})") from exc
 
 
-def _geometry(t: _Table) -> Any:
+def _geometry(t: _Table) -> PlatformGeometry:
     from pi_thimble.kinematics import PlatformGeometry  # numpy: deferred (every CLI loads config)
 
     return build_dataclass(PlatformGeometry, t)
 
 
-def _limits(t: _Table) -> Any:
+def _limits(t: _Table) -> DeviceLimits:
     from pi_thimble.limits import DeviceLimits  # numpy: deferred (every CLI loads config)
 
     return build_dataclass(DeviceLimits, t)

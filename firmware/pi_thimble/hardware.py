@@ -17,13 +17,17 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pi_thimble import buses
+from pi_thimble.buses import ByteStream, GpioPwm, I2cBus, SpiBus
 from pi_thimble.config import AdcConfig, Config, ServoConfig
 from pi_thimble.drivers.adc import ADS1115, MCP3008, Adc
 from pi_thimble.drivers.servo import PCA9685, LgpioServo, Maestro, ServoOutput
 from pi_thimble.errors import BusError, ConfigError, DriverError
+
+if TYPE_CHECKING:
+    from pi_thimble.emulator.device import EmulatedThimble
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +52,7 @@ class Hardware:
     channel: int  #: ADC input of the FSR divider
     oversample: int  #: ADC reads per loop period
     backend: str
-    emulator: Any = None  #: pi_thimble.emulator.device.EmulatedThimble for "emulated"
+    emulator: EmulatedThimble | None = None  #: the emulated thimble ("emulated" only)
     _closers: list[Callable[[], None]] = field(default_factory=list, repr=False)
     _closed: bool = field(default=False, repr=False)
 
@@ -129,19 +133,25 @@ class Hardware:
         self.close()
 
 
-def make_adc(a: AdcConfig, spi: Any, i2c: Any) -> Adc:
+def make_adc(a: AdcConfig, spi: SpiBus | None, i2c: I2cBus | None) -> Adc:
     if a.chip == "mcp3008":
+        assert spi is not None, "an MCP3008 is opened over the SPI bus"
         return MCP3008(spi, vref=a.vref)
+    assert i2c is not None, "an ADS1115 is opened over the I2C bus"
     # continuous conversions: an oversampled read is one register read, not a sleep per sample
     return ADS1115(i2c, address=a.i2c_address, pga_v=a.pga_v, data_rate=a.data_rate,
                    vref=a.vref, mode="continuous")
 
 
-def _make_servos(s: ServoConfig, i2c: Any, stream: Any, pwm: Any) -> ServoOutput:
+def _make_servos(s: ServoConfig, i2c: I2cBus | None, stream: ByteStream | None,
+                 pwm: GpioPwm | None) -> ServoOutput:
     if s.driver == "pca9685":
+        assert i2c is not None, "a PCA9685 is opened over the I2C bus"
         return PCA9685(i2c, address=s.i2c_address, channels=s.channels, freq_hz=s.freq_hz)
     if s.driver == "maestro":
+        assert stream is not None, "a Maestro is opened over its serial port"
         return Maestro(stream, channels=s.channels)
+    assert pwm is not None, "lgpio servos are driven over the GPIO chip"
     return LgpioServo(pwm, gpios=s.gpios, freq_hz=s.freq_hz)
 
 
@@ -150,11 +160,11 @@ class Buses:
     """What the drivers are opened over: a Pi's buses, or the emulated chips' (None: not used
     by the config's ADC and servo driver)."""
 
-    spi: Any = None
-    adc_i2c: Any = None
-    servo_i2c: Any = None
-    stream: Any = None  # the Maestro's serial port
-    pwm: Any = None  # the lgpio chip
+    spi: SpiBus | None = None
+    adc_i2c: I2cBus | None = None
+    servo_i2c: I2cBus | None = None
+    stream: ByteStream | None = None  # the Maestro's serial port
+    pwm: GpioPwm | None = None  # the lgpio chip
 
 
 def open_pi_buses(a: AdcConfig, s: ServoConfig, closers: list[Callable[[], None]]) -> Buses:
@@ -162,9 +172,9 @@ def open_pi_buses(a: AdcConfig, s: ServoConfig, closers: list[Callable[[], None]
     I2C bus(es) (one per bus number, shared by both), the serial port or the GPIO chip; each
     one's close is appended to ``closers`` as it opens (so a failure half-way closes what
     opened)."""
-    i2c_by_bus: dict[int, Any] = {}
+    i2c_by_bus: dict[int, buses.SMBus2Bus] = {}
 
-    def i2c(n: int) -> Any:
+    def i2c(n: int) -> buses.SMBus2Bus:
         if n not in i2c_by_bus:
             bus = buses.SMBus2Bus(n)
             i2c_by_bus[n] = bus

@@ -52,14 +52,21 @@ import sys
 import threading
 import time
 from array import array
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Sequence
+from types import FrameType
+from typing import TYPE_CHECKING, Any
 
 from pi_thimble import config as config_mod
-from pi_thimble.hardware import open_hardware
+from pi_thimble.hardware import Hardware, open_hardware
 from pi_thimble.links.zenoh_link import ZenohLink
+from pi_thimble.protocol import Command, Message, State
 from pi_thimble.zenoh_config import make_config
 from pi_thimble.zenoh_session import settle_after_close
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from pi_thimble.device import DeviceService
 
 log = logging.getLogger(__name__)
 
@@ -120,7 +127,8 @@ class LatencyRecorder:
     (commands) and the loop thread (states) and read after :meth:`snapshot` under the lock.
     """
 
-    def __init__(self, service: Any, hw: Any, link: Any, clock: Callable[[], float]) -> None:
+    def __init__(self, service: DeviceService, hw: Hardware, link: ZenohLink,
+                 clock: Callable[[], float]) -> None:
         self.service, self.hw, self.link = service, hw, link
         self.clock = clock
         self._lock = threading.Lock()
@@ -172,8 +180,9 @@ class LatencyRecorder:
         clock = self.clock
         get_ident = threading.get_ident
         deliver = link.on_message  # the service's on_message (set by service.attach)
+        assert deliver is not None, "the service is attached to the link first"
 
-        def on_message(msg: Any) -> None:
+        def on_message(msg: Message) -> None:
             self._cmd_thread = get_ident()
             self._t_cb = clock()
             self._t_lock = self._t_ik0 = self._t_ik1 = self._t_drv = math.nan
@@ -185,12 +194,12 @@ class LatencyRecorder:
 
         write = hw.write_pulses
 
-        def write_pulses(pulses: Any) -> None:
-            write(pulses)
+        def write_pulses(pulses_us: Sequence[float]) -> None:
+            write(pulses_us)
             self._t_drv = clock()
             self._drv_thread = get_ident()
 
-        hw.write_pulses = write_pulses
+        hw.write_pulses = write_pulses  # type: ignore[method-assign]
 
         read = hw.read_volts
 
@@ -199,12 +208,12 @@ class LatencyRecorder:
             self._t_adc = clock()
             return int(r)
 
-        hw.read_volts = read_volts
+        hw.read_volts = read_volts  # type: ignore[method-assign]
 
         send = link.send
 
-        def send_wrapped(msg: Any) -> bool:
-            if not hasattr(msg, "t_device"):
+        def send_wrapped(msg: Message) -> bool:
+            if not isinstance(msg, State):  # only a State is stamped
                 return bool(send(msg))
             t_put = clock()
             ok = send(msg)
@@ -222,7 +231,7 @@ class LatencyRecorder:
                     self.st_flags.append(0)
             return bool(ok)
 
-        link.send = send_wrapped
+        link.send = send_wrapped  # type: ignore[method-assign]
         prev_period = svc.on_period
 
         def on_period(now: float) -> None:
@@ -235,7 +244,7 @@ class LatencyRecorder:
         svc.on_period = on_period
         svc.on_command_applied = self._on_command_applied
 
-    def _on_command_applied(self, cmd: Any, t_after: float) -> None:
+    def _on_command_applied(self, cmd: Command, t_after: float) -> None:
         me = threading.get_ident()
         if me != self._cmd_thread:
             return
@@ -295,7 +304,8 @@ class LatencyRecorder:
 class BenchEntities:
     """The echo and the samples queryable on the device link's Zenoh session."""
 
-    def __init__(self, session: Any, prefix: str, device_id: int, recorder: LatencyRecorder,
+    def __init__(self, session: zenoh.Session, prefix: str, device_id: int,
+                 recorder: LatencyRecorder,
                  meta: Callable[[], dict[str, Any]], clock: Callable[[], float]) -> None:
         import zenoh
 
@@ -304,13 +314,13 @@ class BenchEntities:
         self._pong = session.declare_publisher(
             bench_key(prefix, device_id, "pong"), priority=zenoh.Priority.REAL_TIME,
             congestion_control=zenoh.CongestionControl.DROP, express=True)
-        self._entities = [
+        self._entities: list[zenoh.Publisher | zenoh.Subscriber[None] | zenoh.Queryable[None]] = [
             self._pong,
             session.declare_subscriber(bench_key(prefix, device_id, "ping"), self._on_ping),
             session.declare_queryable(bench_key(prefix, device_id, "samples"), self._on_query),
         ]
 
-    def _on_ping(self, sample: Any) -> None:
+    def _on_ping(self, sample: zenoh.Sample) -> None:
         t = self.clock()
         try:
             seq, t_host = PING.unpack(sample.payload.to_bytes())
@@ -319,7 +329,7 @@ class BenchEntities:
         except Exception:  # never let anything out of a zenoh callback
             log.exception("bad ping")
 
-    def _on_query(self, query: Any) -> None:
+    def _on_query(self, query: zenoh.Query) -> None:
         try:
             what = query.payload.to_bytes() if query.payload is not None else b"fetch"
             if what == b"reset":
@@ -404,7 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     clock = time.monotonic
     hw = open_hardware(cfg, clock)
-    link: Any = None
+    link: ZenohLink | None = None
     bench: BenchEntities | None = None
     try:
         service = DeviceService(cfg, hw, None, clock=clock)
@@ -428,7 +438,7 @@ def main(argv: list[str] | None = None) -> int:
 
         bench = BenchEntities(link.session, a.prefix, cfg.device.id, rec, meta, clock)
 
-        def _stop(_signum: int, _frame: Any) -> None:
+        def _stop(_signum: int, _frame: FrameType | None) -> None:
             service.request_stop()
 
         signal.signal(signal.SIGTERM, _stop)

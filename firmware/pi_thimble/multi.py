@@ -27,11 +27,13 @@ import logging
 import math
 import threading
 import time
+from array import array
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pi_thimble import __version__, kinematics, security, zenoh_config
+from pi_thimble.buses import ByteStream, GpioPwm, I2cBus
 from pi_thimble.config import Config, ZenohLinkConfig
 from pi_thimble.device import (
     MAX_JITTER_SAMPLES,
@@ -39,13 +41,15 @@ from pi_thimble.device import (
     set_switch_interval,
     set_timer_slack,
 )
-from pi_thimble.drivers.servo import PCA9685, LgpioServo, Maestro
+from pi_thimble.drivers.servo import PCA9685, LgpioServo, Maestro, ServoOutput
 from pi_thimble.errors import BusError, DriverError, ThimbleError
 from pi_thimble.hardware import Buses, Hardware, close_all, make_adc, open_pi_buses
 from pi_thimble.links.zenoh_link import ZenohLink
+from pi_thimble.protocol import Mode, ModeReason
 from pi_thimble.rig import Rig
 from pi_thimble.rig_guard import IdGuard
 from pi_thimble.safety import SAFE_POSE
+from pi_thimble.sdnotify import Notifier
 from pi_thimble.service_setup import (
     StoppingNotice,
     install_stop_signals,
@@ -54,6 +58,11 @@ from pi_thimble.service_setup import (
     zenoh_section,
 )
 from pi_thimble.zenoh_session import open_session
+
+if TYPE_CHECKING:
+    from pi_thimble.emulator.device import EmulatedThimble
+    from pi_thimble.emulator.rig import SharedChips
+    from pi_thimble.fsr import FsrCalibration
 
 log = logging.getLogger(__name__)
 
@@ -65,10 +74,10 @@ class RigHardware:
     """The shared chips of a rig and one :class:`Hardware` view per thimble."""
 
     def __init__(self, views: list[Hardware], closers: list[Callable[[], None]],
-                 backend: str, shared: Any = None) -> None:
+                 backend: str, shared: SharedChips | None = None) -> None:
         self.views = views
         self.backend = backend
-        self.shared = shared  #: pi_thimble.emulator.rig.SharedChips for "emulated"
+        self.shared = shared  #: the emulated shared chips ("emulated" only)
         self._closers = closers
         self._closed = False
 
@@ -88,14 +97,16 @@ class RigHardware:
         self.close()
 
 
-def _servo_views(cfgs: Sequence[Config], i2c: Any, stream: Any, pwm: Any) -> list[Any]:
+def _servo_views(cfgs: Sequence[Config], i2c: I2cBus | None, stream: ByteStream | None,
+                 pwm: GpioPwm | None) -> list[ServoOutput]:
     """One servo driver per thimble on the shared chip: the first initialises it, the others
     only claim their channels (the chip keeps running)."""
-    out: list[Any] = []
+    out: list[ServoOutput] = []
     every = [ch for c in cfgs for ch in c.hardware.servos.channels]
     for c in cfgs:
         s = c.hardware.servos
         if s.driver == "pca9685":
+            assert i2c is not None, "a PCA9685 is opened over the I2C bus"
             # only the first warns about channels driven by someone else (a restart after a
             # crash finds this service's own channels still running: not "someone else")
             out.append(PCA9685(i2c, address=s.i2c_address, channels=s.channels,
@@ -103,8 +114,10 @@ def _servo_views(cfgs: Sequence[Config], i2c: Any, stream: Any, pwm: Any) -> lis
                                sibling_channels=[ch for ch in every
                                                  if ch not in s.channels]))
         elif s.driver == "maestro":
+            assert stream is not None, "a Maestro is opened over its serial port"
             out.append(Maestro(stream, channels=s.channels))
         else:
+            assert pwm is not None, "lgpio servos are driven over the GPIO chip"
             out.append(LgpioServo(pwm, gpios=s.gpios, freq_hz=s.freq_hz))
     return out
 
@@ -115,8 +128,8 @@ def open_rig_hardware(rig: Rig, clock: Callable[[], float] = time.monotonic) -> 
     first = rig.shared
     backend = first.hardware.backend
     closers: list[Callable[[], None]] = []
-    shared: Any = None
-    emus: list[Any] = []
+    shared: SharedChips | None = None
+    emus: list[EmulatedThimble] = []
     try:
         if backend == "emulated":
             shared, buses = _open_emulated_chips(rig, clock, closers, emus)
@@ -140,7 +153,7 @@ def open_rig_hardware(rig: Rig, clock: Callable[[], float] = time.monotonic) -> 
 
 def _open_emulated_chips(rig: Rig, clock: Callable[[], float],
                          closers: list[Callable[[], None]],
-                         emus: list[Any]) -> tuple[Any, Buses]:
+                         emus: list[EmulatedThimble]) -> tuple[SharedChips, Buses]:
     """The rig's shared emulated chips and one emulated thimble (physics) per thimble on them
     (appended to ``emus``); returns (the shared chips, their buses)."""
     # deferred: the emulator is loaded only for the emulated backend; a Pi never imports it
@@ -164,7 +177,8 @@ def _open_emulated_chips(rig: Rig, clock: Callable[[], float],
 class MultiService:
     """Several :class:`DeviceService` s, one loop thread, one hardware lock."""
 
-    def __init__(self, rig: Rig, hardware: RigHardware, calibrations: Sequence[Any],
+    def __init__(self, rig: Rig, hardware: RigHardware,
+                 calibrations: Sequence[FsrCalibration | None],
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.rig = rig
         self.clock = clock
@@ -177,7 +191,7 @@ class MultiService:
         self._stop = threading.Event()
         self._wake = threading.Event()
         self.overruns = 0  #: periods of the shared loop missed entirely
-        self.jitter_s: Any = self.services[0].jitter_s  # the shared loop's lateness [s]
+        self.jitter_s: array[float] = self.services[0].jitter_s  # the shared loop's lateness [s]
         #: called on the loop thread after every period with the period's time [s]
         self.on_period: Callable[[float], None] | None = None
 
@@ -294,7 +308,7 @@ def _rig_acl(rig: Rig, lc: ZenohLinkConfig) -> dict[str, Any]:
 
 @contextmanager
 def rig_links(rig: Rig, args: argparse.Namespace | None,
-              services: Sequence[DeviceService]) -> Iterator[list[Any]]:
+              services: Sequence[DeviceService]) -> Iterator[list[ZenohLink]]:
     """``with rig_links(rig, args, services) as links:`` — one Zenoh session per ``[[links]]``
     entry, shared by every thimble: a device-role :class:`ZenohLink` per thimble on it (its
     own keys, liveliness token and info queryable). Zenoh flags (``--mode/--connect/
@@ -306,7 +320,7 @@ def rig_links(rig: Rig, args: argparse.Namespace | None,
     def closing_failed(exc: Exception) -> None:
         log.warning("closing zenoh session: %s", exc)
 
-    links: list[Any] = []
+    links: list[ZenohLink] = []
     first = rig.shared
     with contextlib.ExitStack() as sessions:
         try:
@@ -338,14 +352,14 @@ def rig_links(rig: Rig, args: argparse.Namespace | None,
 
 
 def run_rig(rig: Rig, args: argparse.Namespace | None, *, duration: float | None = None,
-            install_signals: bool = True, notifier: Any = None) -> MultiService:
+            install_signals: bool = True, notifier: Notifier | None = None) -> MultiService:
     """`pi-thimble run` for a ``[[thimbles]]`` config: hardware once, links on one session,
     the loop on its own thread until a signal (or ``duration``). Returns the stopped service."""
     _stopping = StoppingNotice(notifier)
 
     cals = [load_calibration(c) for c in rig.thimbles]
     hw = open_rig_hardware(rig)
-    guards: list[Any] = []
+    guards: list[IdGuard] = []
     try:
         multi = MultiService(rig, hw, cals)
         with rig_links(rig, args, multi.services) as links:
@@ -375,9 +389,9 @@ def run_rig(rig: Rig, args: argparse.Namespace | None, *, duration: float | None
         hw.close()
 
 
-def _systemd_hooks(multi: MultiService, notifier: Any, status: str) -> None:
+def _systemd_hooks(multi: MultiService, notifier: Notifier, status: str) -> None:
     ready = False
-    last: tuple[Any, ...] | None = None
+    last: tuple[tuple[Mode, ModeReason], ...] | None = None
 
     def on_period(now: float) -> None:
         nonlocal ready, last

@@ -20,11 +20,24 @@ from __future__ import annotations
 
 import logging
 import threading
-from typing import Any
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Protocol
+
+from pi_thimble.links.base import Link
+from pi_thimble.links.zenoh_link import ZenohLink
+
+if TYPE_CHECKING:
+    import zenoh
 
 log = logging.getLogger(__name__)
 
 OWNER_LEAF = "alive/by"  #: ``<prefix>/thimble/<id>/alive/by/<zid>``
+
+
+class ClashHolder(Protocol):
+    """What a guard reports a clash to: a device service or a bridge (None: no clash)."""
+
+    clash: str | None
 
 
 def owner_key(prefix: str, device_id: int | str, zid: str) -> str:
@@ -34,7 +47,7 @@ def owner_key(prefix: str, device_id: int | str, zid: str) -> str:
 class IdGuard:
     """The owner token and the clash watch of one device link (see the module docstring)."""
 
-    def __init__(self, session: Any, prefix: str, device_id: int, service: Any,
+    def __init__(self, session: zenoh.Session, prefix: str, device_id: int, service: ClashHolder,
                  own: set[str] | None = None) -> None:
         import zenoh
 
@@ -50,23 +63,24 @@ class IdGuard:
         self._others: set[str] = set()
         self._lock = threading.Lock()
         self._put = zenoh.SampleKind.PUT
-        self._entities: list[Any] = []
+        self._entities: list[zenoh.LivelinessToken | zenoh.Subscriber[None]] = []
         self._entities.append(session.liveliness().declare_token(
             owner_key(prefix, device_id, self.zid)))
         self._entities.append(session.liveliness().declare_subscriber(
             owner_key(prefix, device_id, "*"), self._on_owner, history=True))
 
     @classmethod
-    def attach(cls, link: Any, service: Any, own: set[str] | None = None) -> IdGuard | None:
+    def attach(cls, link: Link, service: ClashHolder,
+               own: set[str] | None = None) -> IdGuard | None:
         """A guard for a device-role :class:`ZenohLink` (None for other links)."""
-        if getattr(link, "kind", None) != "zenoh":
+        if not isinstance(link, ZenohLink):
             return None
         return cls(link.session, link.prefix, link.device_id, service, own)
 
     @classmethod
-    def attach_all(cls, links: list[Any], service: Any) -> list[IdGuard]:
+    def attach_all(cls, links: Sequence[Link], service: ClashHolder) -> list[IdGuard]:
         """Guards for every Zenoh link of one service, knowing all of its sessions first."""
-        zlinks = [lk for lk in links if getattr(lk, "kind", None) == "zenoh"]
+        zlinks = [lk for lk in links if isinstance(lk, ZenohLink)]
         own = {str(lk.session.zid()) for lk in zlinks}
         return [cls(lk.session, lk.prefix, lk.device_id, service, own) for lk in zlinks]
 
@@ -75,7 +89,7 @@ class IdGuard:
         with self._lock:
             return set(self._others)
 
-    def _on_owner(self, sample: Any) -> None:
+    def _on_owner(self, sample: zenoh.Sample) -> None:
         try:
             zid = str(sample.key_expr).rsplit("/", 1)[-1]
             if zid in self.own:

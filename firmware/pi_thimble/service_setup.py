@@ -8,6 +8,7 @@ import argparse
 import json
 import logging
 from collections.abc import Callable
+from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 from pi_thimble import zenoh_config
@@ -17,8 +18,11 @@ from pi_thimble.links.base import Link
 from pi_thimble.links.can_link import CanLink
 from pi_thimble.links.serial_link import SerialLink
 from pi_thimble.links.zenoh_link import ZenohLink
+from pi_thimble.sdnotify import Notifier
 
 if TYPE_CHECKING:
+    import zenoh
+
     from pi_thimble.device import DeviceService
     from pi_thimble.fsr import FsrCalibration
 
@@ -84,9 +88,9 @@ def open_links(cfg: Config, args: argparse.Namespace | None,
     return links
 
 
-def _endpoints_of(zc: Any) -> str:
+def _endpoints_of(zc: zenoh.Config) -> str:
     """'listening on [...], connecting to [...]' of a zenoh.Config (for the start-up log)."""
-    def get(key: str) -> Any:
+    def get(key: str) -> object:
         try:
             return json.loads(zc.get_json(key))
         except Exception:  # noqa: BLE001 - only for a log line
@@ -99,7 +103,7 @@ class StoppingNotice:
     """``notice(reason)``: tell systemd once that the service is stopping (``STOPPING=1`` with
     the reason); later calls and a missing or disabled notifier do nothing."""
 
-    def __init__(self, notifier: Any) -> None:
+    def __init__(self, notifier: Notifier | None) -> None:
         self.notifier = notifier
         self.sent = False
 
@@ -116,7 +120,7 @@ def install_stop_signals(request_stop: Callable[[], None],
     handler only sets a flag: it never runs inside the loop's own locks)."""
     import signal
 
-    def _stop(signum: int, _frame: Any) -> None:
+    def _stop(signum: int, _frame: FrameType | None) -> None:
         name = signal.Signals(signum).name
         log.info("signal %s: stopping", name)
         notice(name)
@@ -126,7 +130,7 @@ def install_stop_signals(request_stop: Callable[[], None],
     signal.signal(signal.SIGINT, _stop)
 
 
-def run_loop_thread(run: Callable[[], Any]) -> None:
+def run_loop_thread(run: Callable[[], object]) -> None:
     """Run the device loop on its own thread (so that signals reach this one) and wait for it;
     a loop that crashed is logged and raised as ThimbleError after the loop's own clean-up."""
     import threading

@@ -46,10 +46,15 @@ import argparse
 import json
 import logging
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pi_thimble import security
 from pi_thimble.errors import ConfigError
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from pi_thimble.config import ZenohLinkConfig
 
 log = logging.getLogger(__name__)
 
@@ -88,10 +93,10 @@ def make_config(
     listen: Iterable[str] = (),
     multicast_scouting: bool = False,
     extra: Mapping[str, Any] | None = None,
-    base: Any = None,
+    base: zenoh.Config | None = None,
     tls: security.TlsFiles | None = None,
     acl: Mapping[str, Any] | None = None,
-) -> Any:
+) -> zenoh.Config:
     """A ``zenoh.Config`` with explicit mode and endpoints and multicast scouting as given.
 
     extra: raw Zenoh config keys (e.g. "transport/unicast/max_links") to JSON-serialisable
@@ -253,7 +258,8 @@ def _cn_list(field: str, v: Any) -> list[str]:
     return list(v)
 
 
-def config_from(args: argparse.Namespace | None, toml_section: Mapping[str, Any] | None) -> Any:
+def config_from(args: argparse.Namespace | None,
+                toml_section: Mapping[str, Any] | None) -> zenoh.Config:
     """Build the ``zenoh.Config`` from a TOML section with the command-line flags on top,
     applying the security rules of the module docstring."""
     import zenoh
@@ -374,7 +380,7 @@ def _acl(args: argparse.Namespace | None, t: Mapping[str, Any], mode: str | None
     return security.host_acl("**", commanders, devices)
 
 
-def device_section(link: Any, device_id: int) -> dict[str, Any]:
+def device_section(link: ZenohLinkConfig, device_id: int) -> dict[str, Any]:
     """The security part of a device's Zenoh section from its validated link config
     (:class:`pi_thimble.config.ZenohLinkConfig`): ``security``, ``tls``, ``acl``
     (role device, its prefix and id). Merged into the section given to :func:`config_from`."""

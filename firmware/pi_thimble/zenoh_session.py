@@ -18,7 +18,10 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import zenoh
 
 __all__ = ["open_session", "join_zenoh_callback_threads", "settle_after_close"]
 
@@ -43,9 +46,10 @@ def settle_after_close(seconds: float = 0.3) -> None:
 
 
 @contextmanager
-def open_session(config: Any, *, settle_s: float = 0.3,
-                 opener: Callable[[Any], Any] | None = None,
-                 on_close_error: Callable[[Exception], None] | None = None) -> Iterator[Any]:
+def open_session(config: zenoh.Config, *, settle_s: float = 0.3,
+                 opener: Callable[[zenoh.Config], zenoh.Session] | None = None,
+                 on_close_error: Callable[[Exception], None] | None = None
+                 ) -> Iterator[zenoh.Session]:
     """``with open_session(make_config(...)) as session:`` — a ``zenoh.Session`` that is
     closed, its callback threads joined and settled (``settle_s`` [s]) on the way out.
     ``opener`` replaces ``zenoh.open`` (a CLI's wrapper that turns a failure into its own

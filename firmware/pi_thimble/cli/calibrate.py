@@ -96,8 +96,8 @@ def _measure(cfg: Config, args: argparse.Namespace,
     from pi_thimble import kinematics, limits  # numpy: deferred so that --help stays light
     from pi_thimble.fsr import CalibrationError
 
-    emulated = cfg.hardware.backend == "emulated"
     hw = open_hardware(cfg)
+    emu = hw.emulator  # None on a Pi
     try:
         lim = cfg.limits
         safe = kinematics.inverse_kinematics(cfg.geometry, 0.0, 0.0, 0.0).pulses_us.tolist()
@@ -107,8 +107,8 @@ def _measure(cfg: Config, args: argparse.Namespace,
               f"{len(session.weights_kg)} weights, {args.samples} samples each")
         while not session.done:
             print(session.prompt())
-            if emulated:
-                hw.emulator.physics.set_known_force(session.known_force_n)
+            if emu is not None:
+                emu.physics.set_known_force(session.known_force_n)
             if not args.non_interactive and not _wait_for_enter():
                 print("\naborted: nothing written")
                 return None
@@ -121,8 +121,8 @@ def _measure(cfg: Config, args: argparse.Namespace,
                     return None
                 continue
             print(f"  {s.known_force_n:.3f} N -> {s.volts:.4f} V (spread {s.spread:.1%})")
-        if emulated:
-            hw.emulator.physics.set_known_force(None)
+        if emu is not None:
+            emu.physics.set_known_force(None)
         return session.finish()
     finally:
         hw.close()

@@ -27,17 +27,32 @@ bug visible and says so in the docstring (NAK on a reserved register, 0xFF for e
 from __future__ import annotations
 
 import errno
+import logging
 import math
 import os
 import select
 import threading
 import time
 import tty
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Protocol
+
+log = logging.getLogger(__name__)
 
 Analog = Callable[[int], float]
 Clock = Callable[[], float]
+
+
+def close_chips(chips: Iterable[object]) -> None:
+    """Close every emulated chip that has a ``close`` (one that fails is logged, the others
+    are still closed)."""
+    for chip in chips:
+        close = getattr(chip, "close", None)
+        if close is not None:
+            try:
+                close()
+            except Exception as exc:  # noqa: BLE001 - logged; keep closing the others
+                log.warning("closing %r: %s", chip, exc)
 
 
 def _zero(_channel: int) -> float:

@@ -30,14 +30,19 @@ import os
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from pi_thimble.buses import open_serial
+from pi_thimble.buses import ByteStream, open_serial
 from pi_thimble.config import Config, FaultSwitches, parse_faults, truth_path
 from pi_thimble.emulator import chips
+from pi_thimble.emulator.chips import close_chips
 from pi_thimble.emulator.physics import FsrParams, ThimblePhysics, draw_finger
 from pi_thimble.emulator.truth import TruthRow, TruthWriter
 from pi_thimble.errors import ConfigError
+from pi_thimble.kinematics import PlatformGeometry
+
+if TYPE_CHECKING:
+    from pi_thimble.emulator.rig import SharedChips
 
 log = logging.getLogger(__name__)
 
@@ -58,8 +63,9 @@ class EmulatedThimble:
     """
 
     def __init__(self, cfg: Config, seed: int = 0, faults: FaultSwitches | None = None,
-                 clock: Callable[[], float] = time.monotonic, shared: Any = None) -> None:
-        # --- one-Pi rig: ``shared`` (pi_thimble.emulator.rig.SharedChips) owns the chips ---
+                 clock: Callable[[], float] = time.monotonic,
+                 shared: SharedChips | None = None) -> None:
+        # --- one-Pi rig: ``shared`` owns the chips ---
         self._shared = shared
         # --- end one-Pi rig ---
         self.cfg = cfg
@@ -84,19 +90,20 @@ class EmulatedThimble:
         #: CPU time spent in the physics [s]: steps and analogue samples (benchmarks subtract
         #: it: a Pi has no physics)
         self.physics_cpu_s = 0.0
-        self._chips: list[Any] = []
+        self._chips: list[object] = []
         if shared is not None:  # one-Pi rig: the chips are the rig's, this thimble its channels
             self._init_shared(shared)
             return
-        self.spi: Any = None
-        self.i2c: Any = chips.EmulatedI2c()
+        self.spi: chips.EmulatedMCP3008 | None = None
+        self.i2c = chips.EmulatedI2c()
         self._chips.append(self.i2c)
-        self.stream: Any = None
-        self.pwm: Any = None
-        self.maestro: Any = None
-        self.pca: Any = None
+        self.stream: ByteStream | None = None
+        self.pwm: chips.EmulatedGpioPwm | None = None
+        self.maestro: chips.MaestroPty | None = None
+        self.pca: chips.EmulatedPCA9685 | None = None
+        self.adc_chip: chips.EmulatedMCP3008 | chips.EmulatedADS1115
         if a.chip == "mcp3008":
-            self.adc_chip: Any = chips.EmulatedMCP3008(vref=a.vref, analog=self._analog)
+            self.adc_chip = chips.EmulatedMCP3008(vref=a.vref, analog=self._analog)
             self.spi = self.adc_chip
         else:
             self.adc_chip = chips.EmulatedADS1115(analog=self._analog, vdd=a.vref, clock=clock)
@@ -126,7 +133,7 @@ class EmulatedThimble:
         self._init_faults(faults)
 
     # --- one-Pi rig ---------------------------------------------------------------------------
-    def _init_shared(self, shared: Any) -> None:
+    def _init_shared(self, shared: SharedChips) -> None:
         s = self.cfg.hardware.servos
         self.spi, self.i2c, self.stream, self.pwm = shared.spi, shared.i2c, shared.stream, \
             shared.pwm
@@ -189,17 +196,22 @@ class EmulatedThimble:
     # ------------------------------------------------------------------ wiring
 
     def _pca_pulses(self) -> list[float | None]:
-        return [self.pca.pulses_us(ch) for ch in self._servo_channels]
+        pca = self.pca
+        assert pca is not None
+        return [pca.pulses_us(ch) for ch in self._servo_channels]
 
     def _maestro_pulses(self) -> list[float | None]:
         out: list[float | None] = []
+        assert self.maestro is not None
         for ch in self._servo_channels:
             t = self.maestro.targets_us(ch)
             out.append(t if t else None)
         return out
 
     def _gpio_pulses(self) -> list[float | None]:
-        return [self.pwm.pulses_us(g) for g in self._gpios]
+        pwm = self.pwm
+        assert pwm is not None
+        return [pwm.pulses_us(g) for g in self._gpios]
 
     def pulses_us(self) -> list[float | None]:
         """The pulses the chip currently sends on the three servo lines [µs] (None: off)."""
@@ -263,7 +275,7 @@ class EmulatedThimble:
             log.warning("emulator faults now: %s", _active(faults) or "none")
         self.faults = faults
 
-    def set_fault(self, name: str, value: Any) -> None:
+    def set_fault(self, name: str, value: object) -> None:
         """Switch one fault by name (see FaultSwitches)."""
         d = dataclasses.asdict(self.faults)
         if name not in d:
@@ -333,31 +345,19 @@ class EmulatedThimble:
         close_chips(self._chips)
 
 
-def close_chips(chips: Any) -> None:
-    """Close every emulated chip that has a ``close`` (one that fails is logged, the others
-    are still closed)."""
-    for chip in chips:
-        close = getattr(chip, "close", None)
-        if close is not None:
-            try:
-                close()
-            except Exception as exc:  # noqa: BLE001 - logged; keep closing the others
-                log.warning("closing %r: %s", chip, exc)
-
-
 # --- builder's tools (pi-thimble trim): the emulated unit as built ---------------------------
 #: JSON ``{"center_us": [..3], "direction": [..3]}``: the emulated unit's real servo centres and
 #: mounting directions, which may differ from the config's (what `pi-thimble trim` finds)
 BUILD_ENV = "PI_THIMBLE_EMULATOR_BUILD"
 
 
-def _built_geometry(g: Any) -> Any:
+def _built_geometry(g: PlatformGeometry) -> PlatformGeometry:
     env = os.environ.get(BUILD_ENV)
     if not env:
         return g
     try:
         d = json.loads(env)
-        kw = {k: tuple(d[k]) for k in ("center_us", "direction") if k in d}
+        kw: dict[str, Any] = {k: tuple(d[k]) for k in ("center_us", "direction") if k in d}
         if set(d) - {"center_us", "direction"}:
             raise ValueError(f"unknown keys {sorted(set(d) - {'center_us', 'direction'})}")
         return dataclasses.replace(g, **kw)
@@ -373,7 +373,7 @@ def _active(f: FaultSwitches) -> str:
     return ", ".join(f"{k}={v}" for k, v in d.items() if v != default[k])
 
 
-def write_faults(path: str | os.PathLike[str], **switches: Any) -> None:
+def write_faults(path: str | os.PathLike[str], **switches: object) -> None:
     """Write a faults file atomically (for tests and operators): the whole set of switches."""
     f = parse_faults(switches)
     p = Path(path)

@@ -13,13 +13,12 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from typing import Any
 
-from pi_thimble.buses import open_serial
+from pi_thimble.buses import ByteStream, open_serial
 from pi_thimble.config import Config
 from pi_thimble.emulator import chips
+from pi_thimble.emulator.chips import close_chips
 from pi_thimble.emulator.cpu import CpuMeter
-from pi_thimble.emulator.device import close_chips
 
 log = logging.getLogger(__name__)
 
@@ -31,17 +30,18 @@ class SharedChips:
         a, s = cfg.hardware.adc, cfg.hardware.servos
         self.clock = clock
         self._analog: dict[int, Callable[[int], float]] = {}
-        self.chips: list[Any] = []
-        self.spi: Any = None
-        self.stream: Any = None
-        self.pwm: Any = None
-        self.maestro: Any = None
-        self.pca: Any = None
-        self.i2c: Any = chips.EmulatedI2c()
+        self.chips: list[object] = []
+        self.spi: chips.EmulatedMCP3008 | None = None
+        self.stream: ByteStream | None = None
+        self.pwm: chips.EmulatedGpioPwm | None = None
+        self.maestro: chips.MaestroPty | None = None
+        self.pca: chips.EmulatedPCA9685 | None = None
+        self.i2c = chips.EmulatedI2c()
         self.chips.append(self.i2c)
+        self.adc_chip: chips.EmulatedMCP3008 | chips.EmulatedADS1115
         try:
             if a.chip == "mcp3008":
-                self.adc_chip: Any = chips.EmulatedMCP3008(vref=a.vref, analog=self.analog)
+                self.adc_chip = chips.EmulatedMCP3008(vref=a.vref, analog=self.analog)
                 self.spi = self.adc_chip
             else:
                 self.adc_chip = chips.EmulatedADS1115(analog=self.analog, vdd=a.vref,
@@ -66,7 +66,7 @@ class SharedChips:
         # benchmarks subtract it (a Pi runs the real chips instead)
         self.meter = CpuMeter()
         if self.spi is not None:
-            self.spi.xfer = self.meter.wrap(self.spi.xfer)
+            self.spi.xfer = self.meter.wrap(self.spi.xfer)  # type: ignore[method-assign]
         self.i2c.write = self.meter.wrap(self.i2c.write)  # type: ignore[method-assign]
         self.i2c.read = self.meter.wrap(self.i2c.read)  # type: ignore[method-assign]
 

@@ -26,7 +26,7 @@ Subscribers take samples in Zenoh's callback thread and only decode and store th
 from __future__ import annotations
 
 import logging
-from typing import Any
+from typing import TYPE_CHECKING, TypeAlias
 
 from pi_thimble.errors import LinkError
 from pi_thimble.links.base import InfoProvider, Link, OnMessage, Role
@@ -43,6 +43,13 @@ from pi_thimble.protocol import (
     frame_version,
 )
 from pi_thimble.zenoh_config import make_config
+
+if TYPE_CHECKING:
+    import zenoh
+
+    #: what the link declares on its session (undeclared on close)
+    Entity: TypeAlias = (zenoh.Publisher | zenoh.Subscriber[None] | zenoh.Queryable[None]
+                         | zenoh.LivelinessToken)
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +77,7 @@ class ZenohLink(Link):
 
     def __init__(
         self,
-        session_or_config: Any,
+        session_or_config: zenoh.Session | zenoh.Config | None,
         prefix: str = DEFAULT_PREFIX,
         role: Role = "host",
         device_id: int = 0,
@@ -86,30 +93,33 @@ class ZenohLink(Link):
         self.keys = {
             leaf: thimble_key(prefix, device_id, leaf) for leaf in ("cmd", "state", "info", "alive")
         }
-        self._entities: list[Any] = []
+        self._entities: list[Entity] = []
         self._info: Info | None = None
         self._alive: bool | None = None
         self._bad_queries = 0
         #: the one message type this link takes on its subscribed key
         self._key_type: type = Command if role == "device" else State
         self._own = not isinstance(session_or_config, zenoh.Session)
+        self._session: zenoh.Session
         try:
             for k in self.keys.values():
                 zenoh.KeyExpr(k)
         except (zenoh.ZError, ValueError) as e:
             raise LinkError(f"zenoh prefix {prefix!r} gives an invalid key expression: {e}") from e
         try:
-            if self._own:
+            if isinstance(session_or_config, zenoh.Session):
+                self._session = session_or_config
+            else:
                 conf = session_or_config if session_or_config is not None else make_config()
                 self._session = zenoh.open(conf)
-            else:
-                self._session = session_or_config
-            self._declare(zenoh)
+            self._declare()
         except zenoh.ZError as e:
             self._release()
             raise LinkError(f"zenoh link for thimble {device_id} could not open: {e}") from e
 
-    def _declare(self, zenoh: Any) -> None:
+    def _declare(self) -> None:
+        import zenoh
+
         s = self._session
         k = self.keys
         self._sample_put = zenoh.SampleKind.PUT  # before any callback can fire
@@ -137,7 +147,7 @@ class ZenohLink(Link):
 
     # ------------------------------------------------------------------ receive (zenoh threads)
 
-    def _on_sample(self, sample: Any) -> None:
+    def _on_sample(self, sample: zenoh.Sample) -> None:
         try:
             payload = sample.payload.to_bytes()  # the cheapest ZBytes → bytes (bytes(): 2×)
         except Exception:  # never let anything out of a zenoh callback
@@ -153,7 +163,7 @@ class ZenohLink(Link):
             return
         self._deliver(msg)
 
-    def _query_rejected(self, query: Any, reason: Reject, what: str) -> None:
+    def _query_rejected(self, query: zenoh.Query, reason: Reject, what: str) -> None:
         self._reject(reason)
         with self._lock:
             self._bad_queries += 1
@@ -163,7 +173,7 @@ class ZenohLink(Link):
                         reason.name, what, n)
         query.reply_err(f"{reason.name}: {what}".encode())
 
-    def _on_query(self, query: Any) -> None:
+    def _on_query(self, query: zenoh.Query) -> None:
         try:
             payload = query.payload
             if payload is not None:
@@ -200,7 +210,7 @@ class ZenohLink(Link):
         except Exception:  # a Zenoh query callback: nothing may escape into Zenoh's thread
             log.exception("%s: info query failed", self.describe())
 
-    def _on_reply(self, reply: Any) -> None:
+    def _on_reply(self, reply: zenoh.Reply) -> None:
         try:
             sample = reply.ok
             if sample is None:
@@ -222,7 +232,7 @@ class ZenohLink(Link):
         except Exception:  # a Zenoh reply callback: nothing may escape into Zenoh's thread
             log.exception("%s: info reply failed", self.describe())
 
-    def _on_alive(self, sample: Any) -> None:
+    def _on_alive(self, sample: zenoh.Sample) -> None:
         try:
             self._alive = sample.kind == self._sample_put
         except Exception:  # a Zenoh liveliness callback: nothing may escape into Zenoh's thread
@@ -241,7 +251,7 @@ class ZenohLink(Link):
         return self._alive
 
     @property
-    def session(self) -> Any:
+    def session(self) -> zenoh.Session:
         """The Zenoh session in use."""
         return self._session
 
