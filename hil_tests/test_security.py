@@ -28,7 +28,7 @@ from typing import Any
 
 import pytest
 from pi_thimble import zenoh_config
-from pi_thimble.protocol import Command, CommandMode, Mode, State, encode
+from pi_thimble.protocol import Command, CommandMode, Mode, State, decode, encode
 from pi_thimble.security import TlsFiles
 
 PREFIX = "sec"
@@ -144,19 +144,32 @@ def device(tmp_path: Path, pki: Any):
         d.stop()
 
 
-def command_bytes(seq: int, alpha: float, d: float) -> bytes:
+def command_bytes(seq: int, alpha: float, d: float, epoch: int = 0) -> bytes:
     return encode(Command(device_id=DEVICE_ID, seq=seq, t_host=time.monotonic(), alpha=alpha,
-                          beta=0.0, d=d, ttl=1.0, mode=CommandMode.POSE))
+                          beta=0.0, d=d, ttl=1.0, mode=CommandMode.POSE, epoch=epoch))
 
 
 #: [s] for an admitted peer's first State (TLS handshake, declarations, the next period)
 CONNECT_S = 15.0
 
 
+#: the device epoch of the newest State a peer received (the strongest attacker reads the
+#: States it is sent and echoes their epoch, as the host does)
+_EPOCH: dict[int, int] = {}
+
+
 def _state_seen(s: Any) -> tuple[Any, threading.Event]:
-    """A subscriber on the thimble's States in session ``s`` and the event it sets."""
+    """A subscriber on the thimble's States in session ``s`` and the event it sets; the newest
+    State's epoch goes to ``_EPOCH[id(s)]``."""
     seen = threading.Event()
-    sub = s.declare_subscriber(f"{PREFIX}/thimble/{DEVICE_ID}/state", lambda _smp: seen.set())
+
+    def on_state(smp: Any) -> None:
+        msg = decode(bytes(smp.payload.to_bytes()))
+        if isinstance(msg, State):
+            _EPOCH[id(s)] = msg.epoch
+        seen.set()
+
+    sub = s.declare_subscriber(f"{PREFIX}/thimble/{DEVICE_ID}/state", on_state)
     return sub, seen
 
 
@@ -179,7 +192,7 @@ def attack(conf: Any, seconds: float = 1.0, seq0: int = 1, *, admitted: bool) ->
         key = f"{PREFIX}/thimble/{DEVICE_ID}/cmd"
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            s.put(key, command_bytes(seq0 + n, 0.3, 0.005))
+            s.put(key, command_bytes(seq0 + n, 0.3, 0.005, _EPOCH.get(id(s), 0)))
             n += 1
             time.sleep(0.01)
         if not admitted:
@@ -207,7 +220,7 @@ def query_attack(conf: Any, n: int = 30, payload: str = "command") -> dict[str, 
         sub.undeclare()
         for k in range(n):
             if payload == "command":
-                body = command_bytes(5000 + k, 0.3, 0.005)
+                body = command_bytes(5000 + k, 0.3, 0.005, _EPOCH.get(id(s), 0))
             else:  # InfoRequest packed by hand from docs/protocol.md
                 body = struct.pack("<2sBBHHHI", b"PT", 2, 3, 8, DEVICE_ID, 0, k + 1)
             for r in s.get(key, payload=body, timeout=0.2):

@@ -172,7 +172,7 @@ def test_commands_echo_the_device_epoch(null_modem, fake_thimble, wait_until) ->
         lambda on_msg, info: SerialLink(null_modem.path_a, "device", 7, on_message=on_msg,
                                        info_provider=info), device_id=7)
     with ThimbleClient(SerialLink(null_modem.path_b, "host", 7)) as client:
-        assert client.epoch == 0  # nothing heard yet: such a command would be refused
+        # (the stand-in publishes from the start: its first State may already be in)
         assert wait_until(lambda: client.state() is not None, 5.0)
         want = client.state().epoch
         assert want != 0 and client.epoch == want
