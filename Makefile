@@ -50,11 +50,11 @@ test: $(STAMP) test-tools
 	echo "== make test, phase 1 of 2: the suite but its real-time tests, $(PYTEST_WORKERS) workers"; \
 	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup -m "not realtime" --durations=15 || rc=$$?; \
 	echo "== make test, phase 2 of 2: the real-time tests, nothing else beside them"; \
-	$(PY) -m pytest -n 2 --dist loadgroup -m realtime --durations=15 || rc=$$?; \
+	$(PY) -m pytest -n 2 --dist loadgroup -m "realtime and not soak" --durations=15 || rc=$$?; \
 	exit $$rc
 
-# The soak at length: hil_tests/test_soak.py with a steady window of SOAK_S seconds instead of
-# `make test`'s short one (slower leaks show); `.ci/run` runs it after `make test`.
+# The soak: hil_tests/test_soak.py (marker `soak`, left out of `make test` for its length)
+# with a steady window of SOAK_S seconds; `.ci/run` runs it after `make test`.
 SOAK_S ?= 300
 soak: $(STAMP)
 	THIMBLE_SOAK_S=$(SOAK_S) $(PY) -m pytest -p no:xdist hil_tests/test_soak.py

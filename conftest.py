@@ -81,6 +81,8 @@ CI = os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "realtime: holds a real-time bound; `make test` runs it alone (conftest.py)")
+    config.addinivalue_line(
+        "markers", "soak: a long run of the whole system; `make soak` runs it, `make test` not")
 
 
 def _matches(nodeid: str, prefix: str) -> bool:

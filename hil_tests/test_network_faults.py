@@ -202,8 +202,14 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
         # the duplicates and reordered commands were caught, nothing else rejected
         caught = rej["DUPLICATE"] + rej["STALE"]
         assert 0 < caught <= fl["cmd"]["duplicated"] + fl["cmd"]["reordered"], rej
-        # (EXPIRED: a command older than its 0.1 s ttl on arrival, on a starved machine)
-        assert {k for k, v in rej.items() if v} <= {"DUPLICATE", "STALE", "EXPIRED"}, rej
+        # (EXPIRED: a command older than its 0.1 s ttl on arrival, on a starved machine;
+        # WRONG_EPOCH: the blackout is an idle spell, so the device drew a new epoch, and the
+        # host's commands still on their way with the old one are refused until its first
+        # State with the new epoch reaches the host: within the 150 ms back to ACTIVE above,
+        # at most 15 commands of 10 ms)
+        assert {k for k, v in rej.items() if v} <= {"DUPLICATE", "STALE", "EXPIRED",
+                                                     "WRONG_EPOCH"}, rej
+        assert rej["WRONG_EPOCH"] <= 15, rej
     for dev, samples in chip.items():  # what the emulated servo chips actually received
         assert samples, dev
         assert all(hil.pulses_within(s["pulses_us"]) for s in samples), dev

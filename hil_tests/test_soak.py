@@ -10,8 +10,8 @@ the pick and place and a steady window after it, nothing injected. Measured:
   command the host sent was applied or rejected on the device (the device's own counters:
   "commands applied" in its exit log, ``rejected`` in its last State).
 
-`make test` holds a 30 s steady window; `make soak` (and CI after `make test`) the same test
-with ``THIMBLE_SOAK_S=300``. What the short window still proves: a leak per control tick or
+`make soak` runs it (CI after `make test`; `make test` leaves it out for its length) with
+``THIMBLE_SOAK_S=300``; without it the window is 30 s. What a 30 s window still proves: a leak per control tick or
 per message (1000 ticks/s in the host; 100 States and 100 commands/s per thimble) of more
 than about 20 bytes a tick in the host or 100 bytes a message in a device exceeds the 20 KB/s
 bound within it (measured 1.7-2.0 KB/s for every process, on a machine loaded to 9); slower
@@ -51,7 +51,7 @@ def theil_sen_slope(xs: list[tuple[float, float]]) -> float:
 
 #: the session is paced to wall time: on a loaded machine (real-time factor 0.2) it takes
 #: five times its length
-pytestmark = pytest.mark.timeout(120 + 6 * SOAK_S)
+pytestmark = [pytest.mark.timeout(120 + 6 * SOAK_S), pytest.mark.soak]
 
 
 def test_soak_memory_flat_no_message_lost(team_factory, host_run_factory, observer_factory,
