@@ -188,9 +188,13 @@ def test_one_outlier_frame_does_not_lock_the_host_out(rig: Any, outlier: str,
     print("one outlier:", figures)
     record_property("outlier", figures)
     # none of the host's commands after the outlier was rejected (the forged continuation:
-    # at most the one the host sent before the forged t_host); the finger stayed ACTIVE
+    # its seq, DUPLICATE for the host's own, and those the host sent before the forged
+    # t_host, 4 ms ahead: one at 100 Hz, two when a busy machine bunched the host's sends,
+    # counted from its own send times); the finger stayed ACTIVE
     lost = _series_rejects(_diff(before, after))
-    assert lost <= (1 if outlier.startswith("next") else 0), figures
+    ahead = sum(t_attack <= t <= t_attack + 0.005 for t in steady.times)
+    figures["host_sends_within_4ms"] = ahead
+    assert lost <= (1 + ahead if outlier.startswith("next") else 0), figures
     assert set(_diff(before, after)) <= {"STALE", "DUPLICATE", "EXPIRED"}, figures
     assert len(window) > 100, figures
     starved = figures["host_max_send_gap_s"] >= WATCHDOG_S - 0.05 or \
