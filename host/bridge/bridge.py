@@ -117,7 +117,7 @@ class Bridge:
         # --- duplicate ids (pi_thimble.rig_guard): set while another live service has this
         # id; commands are then not forwarded ---
         self.clash: str | None = None
-        self._guard: Any = None
+        self._guard: IdGuard | None = None
         self._n_refused = 0
         self._wrong_ids = 0  # WRONG_DEVICE frames of device links already closed
         # --- end duplicate ids ---

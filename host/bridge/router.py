@@ -18,12 +18,15 @@ import logging
 import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pi_thimble.errors import ConfigError
 from pi_thimble.zenoh_config import config_from
 
 from host.errors import BridgeError
+
+if TYPE_CHECKING:
+    import zenoh
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +49,8 @@ class RouterStatus:
 
 
 def router_config(args: argparse.Namespace | None,
-                  section: Mapping[str, Any] | None = None) -> tuple[Any, tuple[str, ...]]:
+                  section: Mapping[str, Any] | None = None
+                  ) -> tuple[zenoh.Config, tuple[str, ...]]:
     """The router's ``zenoh.Config`` and its listen endpoints.
 
     ``args`` carries the shared Zenoh flags (``--mode``, ``--connect``, ``--listen``,
@@ -80,7 +84,7 @@ def router_config(args: argparse.Namespace | None,
 class Router:
     """A running Zenoh router session (a context manager; ``close()`` is idempotent)."""
 
-    def __init__(self, config: Any, listen: tuple[str, ...] = ()) -> None:
+    def __init__(self, config: zenoh.Config, listen: tuple[str, ...] = ()) -> None:
         import zenoh
 
         try:

@@ -4,10 +4,13 @@ defaults (prefix, endpoints) when none is given. Multicast scouting stays off.""
 from __future__ import annotations
 
 import argparse
-from typing import Any
+from typing import TYPE_CHECKING
 
 from pi_thimble.config import ZenohLinkConfig
 from pi_thimble.zenoh_config import config_from
+
+if TYPE_CHECKING:
+    import zenoh
 
 __all__ = ["DEFAULT_PREFIX", "DEVICE_ENDPOINTS", "zenoh_config", "uses_tls"]
 
@@ -18,7 +21,7 @@ DEVICE_ENDPOINTS: tuple[str, ...] = ZenohLinkConfig().listen
 
 
 def zenoh_config(args: argparse.Namespace, *, connect: tuple[str, ...] = (),
-                 listen: tuple[str, ...] = ()) -> Any:
+                 listen: tuple[str, ...] = ()) -> zenoh.Config:
     """The session config from the Zenoh flags; when none of --connect, --listen and
     --zenoh-config is given, ``connect`` / ``listen`` are used (multicast stays off)."""
     if args.connect is None and args.listen is None and args.zenoh_config is None:

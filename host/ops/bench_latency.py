@@ -51,13 +51,13 @@ import sys
 import threading
 import time
 from array import array
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pi_thimble.latency import PING, PONG, bench_key, decode_samples, set_process_realtime
 from pi_thimble.links.zenoh_link import ZenohLink
 from pi_thimble.net import free_port
-from pi_thimble.protocol import Command, State
+from pi_thimble.protocol import Command, Message, State
 from pi_thimble.zenoh_config import make_config
 from pi_thimble.zenoh_session import join_zenoh_callback_threads
 
@@ -86,6 +86,9 @@ from host.ops.bench_latency_analysis import (
     percentile,
     summary_us,
 )
+
+if TYPE_CHECKING:
+    import zenoh
 
 log = logging.getLogger(__name__)
 
@@ -141,7 +144,8 @@ class _HostSide:
     pong subscriber; receive callbacks append to arrays (no locks on the hot path: one
     callback thread per entity appends, the main thread reads after the run)."""
 
-    def __init__(self, endpoint: str, prefix: str, device_id: int, conf: Any = None) -> None:
+    def __init__(self, endpoint: str, prefix: str, device_id: int,
+                 conf: zenoh.Config | None = None) -> None:
         import zenoh
         self._state_cls = State
         self._pong = PONG
@@ -162,7 +166,7 @@ class _HostSide:
         self.pong_sub = self.session.declare_subscriber(bench_key(prefix, device_id, "pong"),
                                                         self._on_pong)
 
-    def _on_state(self, msg: Any) -> None:
+    def _on_state(self, msg: Message) -> None:
         t = self.clock()
         if type(msg) is self._state_cls:
             self.any_state.set()
@@ -170,7 +174,7 @@ class _HostSide:
                 self.st_seq.append(msg.seq)
                 self.st_t.append(t)
 
-    def _on_pong(self, sample: Any) -> None:
+    def _on_pong(self, sample: zenoh.Sample) -> None:
         t = self.clock()
         try:
             seq, _t_host, t_dev = self._pong.unpack(sample.payload.to_bytes())
@@ -283,7 +287,7 @@ def run_latency(seconds: float = 10.0, rate_hz: float = 100.0, *, connect: str |
 def _in_realtime_thread(prio: int, *args: Any, **kw: Any) -> dict[str, Any]:
     """Run :func:`_run_latency` on a new thread that first switches itself to SCHED_FIFO, so
     every thread the host's Zenoh session creates from it inherits the policy."""
-    out: list[Any] = []
+    out: list[dict[str, Any] | BaseException] = []
 
     def body() -> None:
         try:
@@ -300,7 +304,8 @@ def _in_realtime_thread(prio: int, *args: Any, **kw: Any) -> dict[str, Any]:
     return out[0]
 
 
-def _run_latency(seconds: float, rate_hz: float, *, connect: str | None, zenoh_conf: Any,
+def _run_latency(seconds: float, rate_hz: float, *, connect: str | None,
+                 zenoh_conf: zenoh.Config | None,
                  hardware: str,
                  config: str | None, prefix: str, device_id: int, warmup_s: float,
                  start_timeout_s: float, realtime: int, sched: str) -> dict[str, Any]:

@@ -82,7 +82,7 @@ def _fig(a: np.ndarray) -> dict[str, float]:
             "n": int(a.size)}
 
 
-def _query(session: Any, what: bytes, timeout: float = 30.0) -> bytes:
+def _query(session: zenoh.Session, what: bytes, timeout: float = 30.0) -> bytes:
     for reply in session.get(bench_key(PREFIX, DEVICE_ID, "samples"), payload=what,
                              timeout=timeout):
         if reply.ok is not None:

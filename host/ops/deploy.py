@@ -59,9 +59,10 @@ from typing import Any
 
 import pi_thimble
 from pi_thimble import rig as prig
-from pi_thimble.config import CanLinkConfig, SerialLinkConfig, ZenohLinkConfig
+from pi_thimble.config import CanLinkConfig, Config, SerialLinkConfig, ZenohLinkConfig
 from pi_thimble.errors import ConfigError
 from pi_thimble.fsr import load_calibration
+from pi_thimble.rig import Rig
 from pi_thimble.zenoh_config import make_config
 from pi_thimble.zenoh_session import open_session
 
@@ -243,7 +244,7 @@ def wheel_metadata(path: Path) -> dict[str, list[str]]:
     return out
 
 
-def extras_for(cfg: Any) -> tuple[str, ...]:
+def extras_for(cfg: Config) -> tuple[str, ...]:
     """The pi-thimble extras a config needs: the drivers' bus libraries for ``backend = "pi"``
     and the libraries of serial / CAN links (the emulator needs none)."""
     ex: set[str] = set()
@@ -411,7 +412,7 @@ class DeployResult:
     alive_all: list[dict[str, Any]] = field(default_factory=list)  #: one per thimble
 
 
-def check_endpoints(cfg: Any, host: str) -> tuple[str, ...]:
+def check_endpoints(cfg: Config, host: str) -> tuple[str, ...]:
     """Where this host reaches the device: its Zenoh listen endpoints (an unspecified address
     0.0.0.0 / [::] replaced by the SSH host) and, for a device that connects out to a router
     or host, those endpoints too."""
@@ -431,7 +432,7 @@ def check_endpoints(cfg: Any, host: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(out))
 
 
-def _zenoh_prefix(cfg: Any) -> str | None:
+def _zenoh_prefix(cfg: Config) -> str | None:
     return next((lc.prefix for lc in cfg.links if isinstance(lc, ZenohLinkConfig)), None)
 
 
@@ -546,9 +547,9 @@ class _Plan:
     """What step 1 found: the validated config and everything the later steps need."""
 
     opts: DeployOptions
-    rig: Any
-    cfg: Any
-    by_id: dict[int, Any]
+    rig: Rig
+    cfg: Config
+    by_id: dict[int, Config]
     cal_stage: list[tuple[Path, str, str]]  #: (local file, staged name, target path)
     creds: list[Path]
     lock: Path
@@ -726,7 +727,7 @@ def deploy(opts: DeployOptions, say: Printer = print) -> DeployResult:
     return result
 
 
-def _step_wheel_and_stage(opts: DeployOptions, plan: Any, tmp: Path, say: Printer,
+def _step_wheel_and_stage(opts: DeployOptions, plan: _Plan, tmp: Path, say: Printer,
                           n: int) -> _Staged:
     """Step 2: the wheel (built, given, or named in a dry run) and the files staged beside it
     in ``tmp``: the unit, the config, the lock, credentials, docs, calibration files."""
@@ -759,7 +760,7 @@ def _step_wheel_and_stage(opts: DeployOptions, plan: Any, tmp: Path, say: Printe
     return _Staged(wheel, digest, extra, files, docs, cal_pairs)
 
 
-def _dry_run(opts: DeployOptions, plan: Any, staged: _Staged, probe: str, say: Printer,
+def _dry_run(opts: DeployOptions, plan: _Plan, staged: _Staged, probe: str, say: Printer,
              n: int) -> None:
     """Steps 3-6 as they would run: the commands, and the install script line by line."""
     stage = "<stage>"
@@ -802,7 +803,7 @@ def _check_target(opts: DeployOptions, facts: dict[str, str]) -> None:
         raise DeployError("target: systemd is not running there; use --init none")
 
 
-def _step_copy_and_install(opts: DeployOptions, plan: Any, staged: _Staged, tmp: Path,
+def _step_copy_and_install(opts: DeployOptions, plan: _Plan, staged: _Staged, tmp: Path,
                            stage: str, say: Printer, n: int) -> dict[str, str]:
     """Steps 4 and 5: copy the staged files and the install script, run it; returns the
     install's RESULT lines."""

@@ -166,8 +166,8 @@ class FaultLink:
         self.t0: float | None = None
         self.info_forwarded = 0
         self.info_answered = 0
-        self.tokens: dict[str, Any] = {}
-        self._pubs: dict[tuple[str, str], Any] = {}
+        self.tokens: dict[str, zenoh.LivelinessToken] = {}
+        self._pubs: dict[tuple[str, str], zenoh.Publisher] = {}
         self._stop = threading.Event()
         extra = {"scouting/gossip/enabled": False}
         self.host_side = zenoh.open(make_config(mode="peer", listen=list(listen), extra=extra))
@@ -178,7 +178,7 @@ class FaultLink:
             self.host_side.close()
             raise
         root = f"{prefix}/thimble/*"
-        self._queries: queue.Queue[Any] = queue.Queue(maxsize=64)
+        self._queries: queue.Queue[zenoh.Query] = queue.Queue(maxsize=64)
         self._entities: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = [
             self.host_side.declare_subscriber(f"{root}/cmd", lambda s: self._on("cmd", s)),
             self.device_side.declare_subscriber(f"{root}/state",
@@ -195,7 +195,7 @@ class FaultLink:
             t.start()
 
     # ------------------------------------------------------------------ zenoh callbacks
-    def _on(self, direction: str, sample: Any) -> None:
+    def _on(self, direction: str, sample: zenoh.Sample) -> None:
         try:
             key = str(sample.key_expr)
             payload = sample.payload.to_bytes()
@@ -223,13 +223,13 @@ class FaultLink:
                                             now))
             self._cv.notify()
 
-    def _on_query(self, query: Any) -> None:
+    def _on_query(self, query: zenoh.Query) -> None:
         try:
             self._queries.put_nowait(query)
         except queue.Full:
             log.warning("info queries pile up: one dropped")
 
-    def _on_alive(self, sample: Any) -> None:
+    def _on_alive(self, sample: zenoh.Sample) -> None:
         try:
             key = str(sample.key_expr)
             with self._lock:
@@ -241,7 +241,7 @@ class FaultLink:
             log.exception("liveliness mirror failed")
 
     # ------------------------------------------------------------------ threads
-    def _publisher(self, direction: str, key: str) -> Any:
+    def _publisher(self, direction: str, key: str) -> zenoh.Publisher:
         pub = self._pubs.get((direction, key))
         if pub is None:
             z = self._z

@@ -42,7 +42,7 @@ def _r(x: float) -> float:
 
 
 def _info_dict(device_id: int, name: str, firmware: str, protocol: int, cal: dict[str, Any],
-              lim: Any, geometry_hash: int, rate_hz: float, watchdog_s: float
+              lim: object, geometry_hash: int, rate_hz: float, watchdog_s: float
               ) -> dict[str, Any]:
     """The one layout of `pi-thimble info`, local or --remote: the config's field names
     (units in the name), floats rounded to what the device carries. ``lim``: the config's

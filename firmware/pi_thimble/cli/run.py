@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from pi_thimble import __version__, zenoh_config
 from pi_thimble.cli.common import Subcommands, add_config_arguments, load_config, load_rig
@@ -14,6 +14,7 @@ from pi_thimble.config import Config
 from pi_thimble.errors import ConfigError
 from pi_thimble.hardware import open_hardware
 from pi_thimble.links.base import Link
+from pi_thimble.protocol import Mode, ModeReason
 from pi_thimble.rig import Rig
 from pi_thimble.rig_guard import IdGuard
 from pi_thimble.sdnotify import Notifier
@@ -62,7 +63,7 @@ def systemd_hooks(service: DeviceService, notifier: Notifier, status: str) -> No
     if not notifier.enabled:
         return
     ready = False
-    last_mode: tuple[Any, Any] | None = None
+    last_mode: tuple[Mode, ModeReason] | None = None
 
     def on_period(now: float) -> None:
         nonlocal ready, last_mode
