@@ -52,7 +52,10 @@ def test_open_loop_pose_rendering_on_a_stiff_finger_is_seen_and_said(tmp_path):
     # one: the metrics must see it and the summary say so
     res = run_pick_and_place(PickPlaceConfig(
         2, tmp_path, seed=4, stem="pose", finger_stiffness=2000.0, rendering="pose",
-        operator_params={"durations": SHORT}, session_overrides={"duration_s": 6.5},
+        # (the squeeze felt through open-loop rendering never settles near its target: the
+        # lift waits 0.5 s for it, not the default 4 s, so the 6.5 s run still manipulates)
+        operator_params={"durations": SHORT, "settle_max_s": 0.5},
+        session_overrides={"duration_s": 6.5},
         services_dir=tmp_path / "devices"))
     m = res.metrics
     assert m["felt_force_error_rms_pct"] > 10.0
