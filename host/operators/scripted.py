@@ -19,6 +19,11 @@ mean internal force), through a first-order motor lag and a rate limit:
     e = F_target - F_p;   u* = clip(k_p e + k_i ∫e dt, ±u_max);   u' = (u* - u) / τ_m;
     da/dt = -u   (u > 0 closes)
 
+A long hold (``hold_s``, ``--hold S`` of ``experiment iv``, ``demo`` and ``run``): at the top of
+the lift the operator holds the object still for ``hold_s`` more seconds, squeezing to the same
+target, before it carries it; the phase stays ``lift`` (so the hold is in the manipulation
+window the reports judge), and every later phase starts that much later.
+
 The lift waits for the squeeze to settle: the close phase lasts until the perceived internal
 force has stayed within ``settle_tol_n`` of the target for ``settle_hold_s`` (a person does not
 lift before the grip feels right), at most ``settle_max_s`` longer than planned; every later
@@ -37,7 +42,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -104,6 +109,8 @@ class ScriptedParams:
     settle_tol_n: float = 1.0
     settle_hold_s: float = 0.5  # ... for this long [s] ...
     settle_max_s: float = 4.0  # ... at most this long after the planned end of close [s]
+    #: the object held still at the top of the lift this much longer [s] (phase "lift")
+    hold_s: float = 0.0
 
     def __post_init__(self) -> None:
         if int(self.n_fingers) != self.n_fingers or self.n_fingers < 2:
@@ -138,6 +145,8 @@ class ScriptedParams:
                                       (self.settle_tol_n, self.settle_hold_s,
                                        self.settle_max_s),
                                       "tol > 0 N, hold and max >= 0 s, all finite")
+        if not (math.isfinite(self.hold_s) and self.hold_s >= 0):
+            raise OperatorConfigError("hold_s", self.hold_s, "a finite number >= 0 s")
         axis = np.asarray(self.grasp_axis, dtype=float)
         if axis.shape != (3,) or not np.linalg.norm(axis) > 0:
             raise OperatorConfigError("grasp_axis", self.grasp_axis, "a non-zero 3-vector")
@@ -147,9 +156,17 @@ class ScriptedParams:
         return self.finger_names or default_finger_names(self.n_fingers)
 
     @property
+    def timeline(self) -> PhaseDurations:
+        """The phases as the script runs them: ``durations`` with the lift ``hold_s`` longer
+        (its motion takes ``durations.lift``, then the object is held still)."""
+        if self.hold_s == 0:
+            return self.durations
+        return replace(self.durations, lift=self.durations.lift + self.hold_s)
+
+    @property
     def total_duration(self) -> float:
-        """Duration of the whole script [s]."""
-        return float(sum(self.durations.as_tuple()))
+        """Duration of the whole script [s] (the hold included)."""
+        return float(sum(self.timeline.as_tuple()))
 
 
 # ---------------------------------------------------------------- pure functions
@@ -183,7 +200,9 @@ def centre_waypoints(p: ScriptedParams) -> dict[str, tuple[np.ndarray, np.ndarra
 
 def centre_at(tau: float, p: ScriptedParams) -> np.ndarray:
     """Planned virtual-object centre (3,) [m] at script time tau [s] (no tremor)."""
-    name, s = phase_at(tau, p.durations)
+    name, s = phase_at(tau, p.timeline)
+    if name == "lift" and p.hold_s > 0:  # the lift's motion, then the hold at its top
+        s = min(1.0, s * p.timeline.lift / p.durations.lift)
     a, b = centre_waypoints(p)[name]
     return a + (b - a) * float(min_jerk(s))
 
@@ -383,7 +402,7 @@ class ScriptedOperator(OperatorSource):
         assert self._t0 is not None
         tau = k * self._dt
         t = self._t0 + tau
-        name, s = phase_at(tau - self._wait, p.durations)
+        name, s = phase_at(tau - self._wait, p.timeline)
         if name not in ("approach", "close") and not self._released:
             if self._fb_ever and self._wait < p.settle_max_s:
                 self._wait += self._dt  # hold the close until the squeeze has settled

@@ -204,3 +204,23 @@ def test_threaded_mode_runs_at_its_rate_and_closes():
     n_closed = op.stats.samples
     time.sleep(0.05)
     assert op.stats.samples == n_closed  # stopped
+
+
+def test_a_hold_keeps_the_lifted_object_still_that_much_longer():
+    p = ScriptedParams(tremor_rms_m=0.0, hold_s=5.0)
+    base = ScriptedParams(tremor_rms_m=0.0)
+    assert p.total_duration == pytest.approx(base.total_duration + 5.0)
+    op, samples, _ = run(p)
+    t = np.array([s.t for s in samples]) - 100.0
+    phases = np.array([s.phase for s in samples])
+    centre = np.array([s.fingertips for s in samples]).mean(axis=1)
+    lift = np.flatnonzero(phases == "lift")
+    d = p.durations
+    # the phase stays "lift" for the motion and the hold; then carry, place and open as usual
+    assert t[lift[-1]] - t[lift[0]] == pytest.approx(d.lift + 5.0, abs=2 * DT)
+    top = np.asarray(p.pick_position) + [0.0, 0.0, p.lift_height]
+    held = (t >= d.approach + d.close + d.lift) & (phases == "lift")
+    assert held.sum() > 490 and np.allclose(centre[held], top, atol=1e-9)
+    assert op.done and [ph for ph in PHASES if ph not in phases] == []
+    with pytest.raises(OperatorConfigError):
+        ScriptedParams(hold_s=-1.0)
