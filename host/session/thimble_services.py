@@ -49,8 +49,9 @@ EMULATED_D_MAX_M = 0.010
 @dataclass(frozen=True)
 class ThimbleSpec:
     """One emulated thimble: finger name, device id (u16), Zenoh listen port, emulator seed,
-    the finger's stiffness (None: drawn by the emulator from the seed) and the platform's
-    travel d_max [m] (None: the device's default limit)."""
+    the finger's stiffness (None: drawn by the emulator from the seed), the platform's
+    travel d_max [m] (None: the device's default limit) and where the emulator writes its
+    ground truth (None: ``thimble-<id>.truth.csv`` in the services' work folder)."""
 
     name: str
     device_id: int
@@ -58,6 +59,7 @@ class ThimbleSpec:
     seed: int = 0
     finger_stiffness_n_m: float | None = None
     d_max_m: float | None = EMULATED_D_MAX_M
+    truth_file: Path | None = None  # the emulator's truth file (docs/device.md)
 
     @property
     def endpoint(self) -> str:
@@ -121,10 +123,13 @@ def _name16(name: str) -> str:
 
 
 def _emulator_table(spec: ThimbleSpec) -> dict[str, Any]:
-    """``[hardware.emulator]`` of one emulated thimble: its seed and, when set, its finger."""
+    """``[hardware.emulator]`` of one emulated thimble: its seed and, when set, its finger and
+    its truth file (an absolute path: the config's folder is not the caller's)."""
     out: dict[str, Any] = {"seed": spec.seed, "faults_file": ""}
     if spec.finger_stiffness_n_m is not None:
         out["finger_stiffness_n_m"] = float(spec.finger_stiffness_n_m)
+    if spec.truth_file is not None:
+        out["truth_file"] = Path(spec.truth_file).absolute().as_posix()
     return out
 
 
@@ -162,6 +167,9 @@ class ThimbleServices:
     (``<name>.log``); a temporary folder by default. ``keys_dir``: a `thimble-host keys`
     directory: each thimble then runs with mutual TLS and its ACL, with the credentials of
     ``devices/<name>/`` (``keys issue <name>`` first), and :attr:`endpoints` are ``tls/``.
+    Each emulated thimble writes its ground truth to :attr:`truth_paths` (a spec's
+    ``truth_file``, else ``<workdir>/thimble-<id>.truth.csv``); :meth:`start` first removes
+    what an earlier run left there, so that a report never reads another run's truth.
     """
 
     def __init__(self, specs: list[ThimbleSpec], *, workdir: Path | None = None,
@@ -206,6 +214,8 @@ class ThimbleServices:
     # -- lifecycle
     def start(self) -> ThimbleServices:
         """Launch every service process (does not wait for them: see the host's clients)."""
+        for path in self.truth_paths.values():  # an earlier run's truth is not this run's
+            path.unlink(missing_ok=True)
         try:
             if self.calibrate:
                 self.calibrate_all()
@@ -358,6 +368,13 @@ class ThimbleServices:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    @property
+    def truth_paths(self) -> dict[str, Path]:
+        """Where each emulated thimble writes its ground truth, by thimble name (the file
+        appears at the thimble's first State; docs/device.md)."""
+        return {s.name: Path(s.truth_file).absolute() if s.truth_file is not None
+                else self.workdir / f"thimble-{s.device_id}.truth.csv" for s in self.specs}
 
     @property
     def endpoints(self) -> list[str]:
