@@ -72,6 +72,19 @@ def test_an_upward_import_breaks_the_layers(tree_copy: Path) -> None:
         target.write_text(original)
 
 
+def test_the_session_reading_the_truth_breaks_a_contract(tree_copy: Path) -> None:
+    # the emulator's ground truth is for the reports: the session never imports it
+    target = tree_copy / "host/session/thimble_part.py"
+    original = target.read_text()
+    try:
+        target.write_text(original + "\nimport pi_thimble.emulator.truth  # noqa\n")
+        r = _lint_copy(tree_copy)
+        assert r.returncode != 0, r.stdout
+        assert "host.session.thimble_part -> pi_thimble.emulator.truth" in r.stdout, r.stdout
+    finally:
+        target.write_text(original)
+
+
 def test_a_contract_on_a_missing_module_fails(tree_copy: Path) -> None:
     moved = tree_copy / "host/ops"
     aside = tree_copy / "host/ops_renamed"

@@ -26,7 +26,11 @@ force_max (``rendering_clipped_s``) or the closing command was scaled down near 
 (``closing_limited_s``); ``felt_internal_force_mean``:
 the mean FSR force over s_h, the squeeze the operator is shown, against
 ``internal_force_sigma_mean``; ``haptic`` says in words whether felt and real force agree,
-and ``felt_and_real_part`` is True when they do not.
+and ``felt_and_real_part`` is True when they do not. Beside the FSR-based figure, the same
+samples against what the emulated fingers really felt (``felt_force_true_error_rms``, ``_max``,
+``_rms_pct``, ``felt_force_true_bias``, ``_bias_pct``, the estimate against the truth, ...:
+host.experiments.felt_truth), from the emulated thimbles' truth files when the caller names
+them (``truth``); a real device has none: ``felt_force_truth`` says so, the figures are None.
 
 Windows (the scripted operator's phases, recorded on /subtask/state):
 - manipulation: lift, carry, place (the object is held and moved) — velocity errors, internal
@@ -40,6 +44,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +57,7 @@ from pi_thimble.protocol import Mode
 
 from host.controller.mappings import internal_force  # noqa: E402
 from host.errors import ControllerError  # noqa: E402
+from host.experiments import felt_truth
 from host.experiments.latency_report import latency_stages
 from host.experiments.metrics import object_dropped
 from host.experiments.outcome import clean  # noqa: E402
@@ -122,7 +128,8 @@ def series(rec: dict[str, list[tuple[float, dict]]]) -> dict[str, Any]:
             th[name] = {"t": np.array([x for x, _ in msgs]), "force": _arr(msgs, "force"),
                         "lost": np.array([bool(m.get("feedback_lost")) for _, m in msgs]),
                         "mode": np.array([_mode_value(m.get("mode", 1)) for _, m in msgs]),
-                        "force_max": _arr(msgs, "force_max")}
+                        "force_max": _arr(msgs, "force_max"),
+                        "seq": _arr(msgs, "seq"), "t_device": _arr(msgs, "t_device")}
     out["thimbles"] = th
     cmds: dict[str, dict[str, np.ndarray]] = {}
     for ch, msgs in rec.items():
@@ -222,6 +229,35 @@ def _hold(t_src: np.ndarray, x: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.where(k >= 0, out, np.nan)
 
 
+def _felt_vs_asked(s: dict[str, Any], d: dict[str, np.ndarray], c: dict[str, np.ndarray],
+                   man: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One thimble at its State samples: F* asked (the latest command's), the felt force
+    (NaN where the feedback was lost) and whether the sample is in the window ``man``."""
+    asked = _hold(c["t"], c["asked"], d["t"])
+    felt = np.where(d["lost"], np.nan, d["force"])
+    in_man = _hold(s["t"], man.astype(float), d["t"]) > 0.5
+    return asked, felt, in_man
+
+
+def truth_metrics(s: dict[str, Any], man: np.ndarray,
+                  truth: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The felt force against the emulated fingers' ground truth (host.experiments.
+    felt_truth), over the samples of ``felt_force_error_rms``: the manipulation window,
+    feedback not lost. ``truth``: each thimble's truth file by name (None: a real device)."""
+    samples = {}
+    for name, d in s["thimbles"].items():
+        c = s["commands"].get(name)
+        if d["t"].size == 0 or c is None or c["t"].size == 0:
+            continue
+        asked, felt, in_man = _felt_vs_asked(s, d, c, man)
+        k = in_man & np.isfinite(felt) & np.isfinite(asked)
+        samples[name] = felt_truth.FeltSamples(d["seq"][k], d["t_device"][k], felt[k],
+                                               asked[k])
+    out = felt_truth.metrics(samples, felt_truth.load_truths(truth))
+    out["truth_files"] = {k: str(v) for k, v in truth.items()} if truth else None
+    return out
+
+
 def haptic_metrics(s: dict[str, Any], man: np.ndarray, grasp: np.ndarray) -> dict[str, Any]:
     """The haptic channel's metrics (module doc): felt vs asked, SAFE time, saturation."""
     out: dict[str, Any] = {}
@@ -239,9 +275,7 @@ def haptic_metrics(s: dict[str, Any], man: np.ndarray, grasp: np.ndarray) -> dic
         if c is None or c["t"].size == 0:
             continue
         clipped |= _hold(c["t"], (c["clipped"] & (c["asked"] > 0)).astype(float), t) > 0.5
-        asked = _hold(c["t"], c["asked"], d["t"])
-        felt = np.where(d["lost"], np.nan, d["force"])
-        in_man = _hold(t, man.astype(float), d["t"]) > 0.5
+        asked, felt, in_man = _felt_vs_asked(s, d, c, man)
         in_grasp = _hold(t, grasp.astype(float), d["t"]) > 0.5
         e = felt - asked
         errs["man"].append(e[in_man])
@@ -250,7 +284,8 @@ def haptic_metrics(s: dict[str, Any], man: np.ndarray, grasp: np.ndarray) -> dic
         bad = ~np.isin(d["mode"], (1,))
         t_bad = d["t"][bad]
         k = np.searchsorted(t_bad, d["t"], side="right") - 1
-        since = np.where(k >= 0, d["t"] - t_bad[np.clip(k, 0, None)], np.inf)
+        since = np.where(k >= 0, d["t"] - t_bad[np.clip(k, 0, None)], np.inf) \
+            if t_bad.size else np.full(d["t"].shape, np.inf)  # never out of ACTIVE
         errs["active"].append(e[in_man & (since > 0.3)])
         asked_man.append(asked[in_man])
     for key, suffix in (("man", ""), ("grasp", "_grasp"), ("active", "_active")):
@@ -305,8 +340,10 @@ def haptic_verdict(m: dict[str, Any], s_h: float) -> tuple[bool, str]:
     return True, "FELT AND REAL FORCE PART: " + "; ".join(problems)
 
 
-def metrics(s: dict[str, Any]) -> dict[str, Any]:
-    """The (iv) metrics (see the module docstring for the windows)."""
+def metrics(s: dict[str, Any], truth: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The (iv) metrics (see the module docstring for the windows); ``truth``: the emulated
+    thimbles' truth files by name, for the figures against the truth (None: a real device,
+    the figures are None)."""
     man = window(s, MANIPULATION)
     grasp = window(s, GRASP)
     out: dict[str, Any] = {}
@@ -340,6 +377,7 @@ def metrics(s: dict[str, Any]) -> dict[str, Any]:
     out["feedback_correlation_manipulation"] = pearson(s["squeeze"][man], ff[man])
     out["feedback_correlation_sigma_manipulation"] = pearson(s["sigma"][man], ff[man])
     out.update(haptic_metrics(s, man, grasp))
+    out.update(truth_metrics(s, man, truth))
     s_h = float(s["info"].get("config", {}).get("s_h", 4.7 / 30.0))
     out["felt_and_real_part"], out["haptic"] = haptic_verdict(out, s_h)
     # None (not judged: no object recorded, e.g. a real team) is never a pass: goal_check's
@@ -439,10 +477,11 @@ def _save(fig: Any, path: Path) -> Path:
 
 
 def report(rec: dict[str, list[tuple[float, dict]]], out_dir: Path, stem: str,
-           title: str = "") -> dict[str, Any]:
-    """Figures (PNG) and metrics (JSON) of a recording into out_dir; returns the metrics."""
+           title: str = "", truth: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Figures (PNG) and metrics (JSON) of a recording into out_dir; returns the metrics.
+    ``truth``: the emulated thimbles' truth files by name (None: none, a real device)."""
     s = series(rec)
-    m = metrics(s)
+    m = metrics(s, truth)
     m["goals"] = goal_check(m) if "velocity_error_min" in m else {}
 
     m["latency"] = latency_stages(rec)  # per stage of the haptic path, per thimble
