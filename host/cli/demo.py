@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -21,7 +22,8 @@ from pi_thimble.errors import ConfigError
 
 from host.cli.common import add_view_arguments, check_robots, open_view, output_dir, positive
 from host.controller.rendering import add_rendering_arguments, check_finger_stiffness
-from host.experiments.iv import PickPlaceConfig, PickPlaceHooks, run_pick_and_place
+from host.experiments import felt_truth
+from host.experiments.iv import MAX_HOLD_S, PickPlaceConfig, PickPlaceHooks, run_pick_and_place
 from host.experiments.latency_report import format_stages
 from host.experiments.outcome import clean
 from host.ros2.options import add_ros2_arguments, check_domain, tap_factory
@@ -47,6 +49,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop the session after S seconds (default: when the pick and place "
                    "is done)")
+    p.add_argument("--hold", type=float, default=0.0, metavar="S",
+                   help="the scripted operator holds the lifted object still, squeezing, S "
+                   "seconds longer at the top of the lift before carrying it (default 0)")
     add_view_arguments(p)
     add_ros2_arguments(p)
     p.set_defaults(func=run)
@@ -101,6 +106,8 @@ def summary_table(m: dict[str, Any]) -> str:
         ("felt force error rms [N] (manipulation)",
          f"{m.get('felt_force_error_rms', float('nan')):.3f} "
          f"({m.get('felt_force_error_rms_pct', float('nan')):.1f} %)", "goal <= 10 %"),
+        ("felt force error rms, true [N]", _true_error(m), "(the emulated fingers' truth)"),
+        ("estimate vs true rms [N]", _estimate_error(m), ""),
         ("thimble in SAFE while held [s]", f"{m.get('device_safe_s', float('nan')):.2f}",
          "goal 0"),
         ("rendering saturated [s]", f"{m.get('rendering_saturated_s', float('nan')):.2f}", ""),
@@ -114,9 +121,28 @@ def summary_table(m: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _true_error(m: dict[str, Any]) -> str:
+    """The true felt-force error as the table shows it (or why there is none)."""
+    rms = m.get("felt_force_true_error_rms")
+    if rms is None:
+        return str(m.get("felt_force_truth") or "no ground truth (real device)")
+    return (f"{rms:.3f} ({m['felt_force_true_error_rms_pct']:.1f} %), bias "
+            f"{m['felt_force_true_bias_pct']:+.1f} %")
+
+
+def _estimate_error(m: dict[str, Any]) -> str:
+    rms = m.get("felt_force_estimate_error_rms")
+    if rms is None:
+        return "n/a"
+    return (f"{rms:.3f} ({m['felt_force_estimate_error_rms_pct']:.1f} %), bias "
+            f"{m['felt_force_estimate_bias_pct']:+.1f} %")
+
+
 def run(args: argparse.Namespace) -> int:
     check_robots(args.robots)
     positive("--duration", args.duration, unit="s")
+    if not (math.isfinite(args.hold) and 0.0 <= args.hold <= MAX_HOLD_S):
+        raise ConfigError("--hold", args.hold, f"0..{MAX_HOLD_S:g} s")
     check_domain(args.ros_domain_id)
     if check_finger_stiffness(getattr(args, "finger_stiffness", None)):
         raise ConfigError("--finger-stiffness", args.finger_stiffness, "50..10000 N/m")
@@ -134,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
                             services_dir=out / "devices",
                             finger_stiffness=getattr(args, "finger_stiffness", None),
                             rendering=getattr(args, "rendering", "force"),
-                            session_overrides={"duration_s": args.duration}
+                            hold_s=args.hold, session_overrides={"duration_s": args.duration}
                             if args.duration else {}),
             PickPlaceHooks(progress=live, view_factory=(lambda team: open_view(args, team))
                            if args.view else None, tap=tap_factory(args)))
@@ -155,6 +181,7 @@ def run(args: argparse.Namespace) -> int:
     goals = m.get("goals", {})
     print("goals: " + ", ".join(f"{k} {'ok' if v else 'MISSED'}" for k, v in goals.items()))
     print(f"haptic: {m.get('haptic', '')}")
+    print(felt_truth.summary_line(m))
     print(f"wall time {wall:.1f} s (session {res.summary.get('t_end_s', 0):.1f} s, real-time "
           f"factor {res.summary.get('realtime_factor', float('nan')):.2f}); feedback lost: "
           f"{res.summary.get('feedback_lost')}; operator freezes: "
@@ -162,7 +189,7 @@ def run(args: argparse.Namespace) -> int:
     for line in format_stages(m.get("latency", {})):
         print(f"latency {line}")
     print(f"report: {out}/  (demo_velocity.png, demo_force.png, demo.json, demo.mcap, "
-          "summary.json, devices/*.log)")
+          "demo_<thimble>.truth.csv, summary.json, devices/*.log)")
     return _lost(lost)
 
 

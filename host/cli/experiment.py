@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -22,8 +23,9 @@ from pi_thimble.errors import ConfigError
 
 from host.cli.common import check_robots, output_dir, positive
 from host.controller.rendering import add_rendering_arguments, check_finger_stiffness
+from host.experiments import felt_truth
 from host.experiments.config import ExperimentConfig
-from host.experiments.iv import PickPlaceConfig, PickPlaceHooks, run_pick_and_place
+from host.experiments.iv import MAX_HOLD_S, PickPlaceConfig, PickPlaceHooks, run_pick_and_place
 from host.experiments.outcome import clean, report_failures
 from host.session.loop import Progress
 
@@ -47,6 +49,10 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="open the MuJoCo viewer (needs a display)")
     p.add_argument("--duration", type=float, default=None,
                    help="measured-phase duration [s] (default: the paper's)")
+    p.add_argument("--hold", type=float, default=0.0, metavar="S",
+                   help="(iv) the scripted operator holds the lifted object still, squeezing, "
+                   "S seconds longer at the top of the lift before carrying it (default 0; "
+                   "e.g. 120 for a long hold)")
     p.add_argument("--no-noise", action="store_true", help="exact wrench sensors (no noise, bias)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--check", action="store_true",
@@ -96,6 +102,11 @@ def _check_args(args: argparse.Namespace) -> None:
     """Refuse bad flags before any work (exit 2, docs/cli.md)."""
     check_robots(args.robots)
     positive("--duration", args.duration, unit="s")
+    hold = getattr(args, "hold", 0.0)
+    if not (math.isfinite(hold) and 0.0 <= hold <= MAX_HOLD_S):
+        raise ConfigError("--hold", hold, f"0..{MAX_HOLD_S:g} s")
+    if hold and args.name != "iv":
+        raise ConfigError("--hold", hold, "with experiment iv only (the scripted operator)")
     if args.viewer and args.name == "iv":
         raise ConfigError("--viewer", True, "with experiments i, ii, iii only ((iv) has "
                           "no viewer; leave --viewer out)")
@@ -151,7 +162,8 @@ def _run_iv(args: argparse.Namespace) -> int:
                         session_overrides={"duration_s": args.duration} if args.duration
                         else {},
                         finger_stiffness=getattr(args, "finger_stiffness", None),
-                        rendering=getattr(args, "rendering", "force")),
+                        rendering=getattr(args, "rendering", "force"),
+                        hold_s=args.hold),
         PickPlaceHooks(progress=_progress_line if show else None))
     if show:
         sys.stderr.write("\n")
@@ -165,4 +177,5 @@ def _run_iv(args: argparse.Namespace) -> int:
         print("  goals: " + ", ".join(f"{k}={'ok' if ok else 'MISSED'}"
                                       for k, ok in m.get("goals", {}).items()))
         print(f"  haptic: {m.get('haptic', '')}")
+        print(f"  {felt_truth.summary_line(m)}")
     return report_failures(f"experiment (iv) N={args.robots}", m["failures"], args.check)

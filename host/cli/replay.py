@@ -3,7 +3,8 @@
 Reads a session recording (docs/session.md) and writes the same figures (velocity desired vs
 actual with the error, like Fig. 9; internal force vs the FSR finger force, like Fig. 10) and
 the same metrics JSON as the live run (host.experiments.session_report), which computes them
-from the recording in both cases.
+from the recording in both cases — against the emulated fingers' ground truth too, from the
+truth files the recording's metadata names (when they are still there).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 from pi_thimble.errors import ConfigError
 
 from host.cli.common import input_file, output_dir
+from host.experiments import felt_truth
 from host.experiments.outcome import clean
 from host.recording.recorder import MCAP_MAGIC, is_complete, read_recording
 
@@ -53,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("RECORDING", str(path), "a session recording of thimble-host run/"
                           f"demo/experiment iv (this one has no {', '.join(missing)} channel)")
     m = session_report.report(rec, out, path.stem, title=f"Replay of {path.name}"
-                              + ("" if complete else " (INCOMPLETE)"))
+                              + ("" if complete else " (INCOMPLETE)"),
+                              truth=felt_truth.recorded_truth_files(path))
     m["recording"] = str(path)
     m["complete"] = complete
     t_all = [t for msgs in rec.values() for t, _ in msgs]

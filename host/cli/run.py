@@ -3,7 +3,7 @@
     thimble-host run [--robots N] [--team mujoco]
                      [--operator scripted|keyboard|replay:PATH|qualisys:HOST|zenoh]
                      [--thimbles thumb=1,index=2 | none] [--emulated-thimbles]
-                     [--duration S] [--record PATH] [--realtime | --no-realtime]
+                     [--duration S] [--hold S] [--record PATH] [--realtime | --no-realtime]
                      [--ros2 [--ros-domain-id ID]]
                      [--mode ... --connect ENDPOINT --listen ENDPOINT --zenoh-config FILE]
 
@@ -13,15 +13,19 @@ from the table of operator back ends (``host.operators.backends``). Thimbles are
 (``pi-thimble run`` on the Pi, or a bridge for a serial/CAN thimble); without
 ``--connect/--listen/--zenoh-config`` the host connects to the device service's default
 endpoint. ``--emulated-thimbles`` starts emulated device services on this machine instead (as
-``thimble-host demo`` does). The session is described in docs/session.md.
+``thimble-host demo`` does); each then writes its finger's ground truth beside the recording
+(``<recording stem>_<thimble>.truth.csv``), and the summary gives the felt force against it
+beside the FSR-based figure (``felt_force``). The session is described in docs/session.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import logging
+import math
 import sys
 import time
 from pathlib import Path
@@ -45,10 +49,14 @@ from host.cli.common import (
 )
 from host.cli.demo import LiveLine
 from host.controller.rendering import add_rendering_arguments, check_finger_stiffness
+from host.experiments import felt_truth
+from host.experiments.iv import MAX_HOLD_S
 from host.experiments.latency_report import format_stages, latency_stages
+from host.experiments.outcome import clean
 from host.operators.backends import (
     OPERATOR_SPECS,
     OperatorContext,
+    ScriptedSpec,
     ZenohSpec,
     open_operator,
     parse_operator,
@@ -94,6 +102,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="start emulated thimble device services on this machine")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: when the operator is done, else 60 s)")
+    p.add_argument("--hold", type=float, default=0.0, metavar="S",
+                   help="(--operator scripted) hold the lifted object still, squeezing, S "
+                   "seconds longer at the top of the lift before carrying it (default 0)")
     p.add_argument("--record", type=Path, default=None, metavar="PATH",
                    help="MCAP recording (default out/run-<timestamp>.mcap)")
     p.add_argument("--no-record", action="store_true", help="do not record")
@@ -121,14 +132,18 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     thimbles, specs, op_spec = _check_run_args(args)
     keys_dir = getattr(args, "tls_dir", None)
-    services = ThimbleServices(specs, keys_dir=keys_dir, one_process=True) \
-        if (args.emulated_thimbles and specs) else None
-    clients: dict[str, ThimbleClient] = {}
-    operator: OperatorSource | None = None
-    op_samples = None
     stamp = time.strftime("%Y%m%d-%H%M%S")
     rec_path = None if args.no_record else (args.record or
                                             Path(f"out/run-{stamp}.mcap").absolute())
+    if rec_path is not None:  # the emulated fingers' truth beside the recording
+        specs = [dataclasses.replace(s, truth_file=rec_path.with_name(
+            f"{rec_path.stem}_{s.name}.truth.csv")) for s in specs]
+    services = ThimbleServices(specs, keys_dir=keys_dir, one_process=True) \
+        if (args.emulated_thimbles and specs) else None
+    truth = services.truth_paths if services is not None and rec_path is not None else None
+    clients: dict[str, ThimbleClient] = {}
+    operator: OperatorSource | None = None
+    op_samples = None
     try:
         if services is not None:
             services.start()
@@ -143,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
                 if zs is not None and specs:
                     clients = _connect_thimbles(zs, zconf, args, thimbles, specs, services)
                 operator = _open_operator(args, op_spec, zs, thimbles)
-                summary = _run_session(args, operator, clients, rec_path)
+                summary = _run_session(args, operator, clients, rec_path, truth)
                 op_samples = None if isinstance(operator, SteppedSource) \
                     else operator.stats.samples
             finally:
@@ -151,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if services is not None:
             services.close()
-    return _report(args, summary, rec_path, op_samples)
+    return _report(args, summary, rec_path, op_samples, truth)
 
 
 def _close_all(clients: dict[str, ThimbleClient], operator: OperatorSource | None) -> None:
@@ -194,6 +209,14 @@ def _check_run_args(args: argparse.Namespace) -> tuple[list[tuple[str, int]], li
     if stiff is not None and not args.emulated_thimbles:
         raise ConfigError("--finger-stiffness", stiff,
                           "only with --emulated-thimbles (it sets the emulated fingers)")
+    hold = args.hold
+    if not (math.isfinite(hold) and 0.0 <= hold <= MAX_HOLD_S):
+        raise ConfigError("--hold", hold, f"0..{MAX_HOLD_S:g} s")
+    if hold:
+        if not isinstance(op_spec, ScriptedSpec):
+            raise ConfigError("--hold", hold, "with --operator scripted only (the hold is the "
+                              "scripted operator's)")
+        op_spec = dataclasses.replace(op_spec, overrides={**op_spec.overrides, "hold_s": hold})
     specs = [ThimbleSpec(n, i, seed=args.seed * 10 + i, finger_stiffness_n_m=stiff)
              for n, i in thimbles]
     return thimbles, specs, op_spec
@@ -239,33 +262,41 @@ def _open_operator(args: argparse.Namespace, spec: object, zs: zenoh.Session | N
 
 
 def _run_session(args: argparse.Namespace, operator: OperatorSource,
-                 clients: dict[str, ThimbleClient], rec_path: Path | None) -> dict[str, Any]:
+                 clients: dict[str, ThimbleClient], rec_path: Path | None,
+                 truth: dict[str, Path] | None = None) -> dict[str, Any]:
     """The team of ``--team`` and one recorded TeleopSession (with the scene; tapped by the
-    live view with ``--view``), stopped by Ctrl-C; returns its summary."""
+    live view with ``--view``), stopped by Ctrl-C; returns its summary. ``truth``: the
+    emulated thimbles' truth files, named in the recording's metadata."""
     team = open_team(args.team, team_config(args.team, args.robots, seed=args.seed))
     duration = args.duration
     if duration is None and args.operator.startswith(("qualisys:", "zenoh", "ros2")):
         duration = 60.0
     cfg = SessionConfig(realtime=args.realtime, duration_s=duration,
                         rendering=getattr(args, "rendering", "force"))
+    if args.hold:  # a long hold: the hard stop that much later
+        cfg = dataclasses.replace(cfg, max_duration_s=cfg.max_duration_s + args.hold)
+    meta: dict[str, Any] = {"command": "run", "operator": args.operator,
+                            "n_robots": args.robots, "hold_s": args.hold}
+    if truth and rec_path is not None:
+        meta[felt_truth.METADATA_KEY] = felt_truth.truth_metadata(truth, rec_path)
     live = LiveLine(not args.no_progress)
     try:
         return run_recorded(team, operator, clients, cfg, rec_path, SessionHooks(
             progress=live, view_factory=lambda tm: open_view(args, tm), sigint_stops=True,
             tap=tap_factory(args),
-            metadata={"command": "run", "operator": args.operator, "n_robots": args.robots}))
+            metadata=meta))
     finally:
         live.end()
         team.close()
 
 
 def _report(args: argparse.Namespace, summary: dict[str, Any], rec_path: Path | None,
-            op_samples: int | None) -> int:
-    """The recording's figures and latency added to the summary, printed (``--json``: as
-    JSON); 1 when the operator never delivered a sample."""
+            op_samples: int | None, truth: dict[str, Path] | None = None) -> int:
+    """The recording's figures, felt force and latency added to the summary, printed
+    (``--json``: as JSON); 1 when the operator never delivered a sample."""
     if rec_path is not None:
         summary.setdefault("recording", {})["path"] = str(rec_path)
-        summary.update(_from_recording(rec_path, figures=not args.no_figures))
+        summary.update(_from_recording(rec_path, figures=not args.no_figures, truth=truth))
     failed = recording_failure(summary)
     if op_samples == 0:
         summary["operator_connected"] = False
@@ -279,6 +310,8 @@ def _report(args: argparse.Namespace, summary: dict[str, Any], rec_path: Path | 
                   "object_displacement_m", "recording", "figures", "ros2"):
             if k in summary:
                 print(f"  {k:<24} {summary[k]}")
+        if "felt_force" in summary:
+            print(f"  {felt_truth.summary_line(summary['felt_force'])}")
         for line in format_stages(summary.get("latency", {})):
             print(f"  latency {line}")
     if failed:
@@ -287,9 +320,17 @@ def _report(args: argparse.Namespace, summary: dict[str, Any], rec_path: Path | 
     return 0
 
 
-def _from_recording(rec_path: Path, *, figures: bool) -> dict[str, Any]:
-    """The per-stage latency of the haptic path, and (``figures``) the session's figures and
-    metrics next to the recording (as `replay` writes them), from the recording."""
+#: the report's felt-force figures the summary carries (``felt_force``)
+FELT_FORCE_KEYS = ("felt_force_error_rms", "felt_force_error_max", "felt_force_error_rms_pct",
+                   "felt_force_set_point_mean", *felt_truth.TRUTH_KEYS, "felt_force_truth",
+                   "felt_force_truth_per_thimble", "truth_files")
+
+
+def _from_recording(rec_path: Path, *, figures: bool,
+                    truth: dict[str, Path] | None = None) -> dict[str, Any]:
+    """The per-stage latency of the haptic path, the report's felt force (FSR-based and
+    against the emulated fingers' ``truth``: ``felt_force``) and (``figures``) the session's
+    figures and metrics next to the recording (as `replay` writes them), from the recording."""
     from host.experiments import session_report  # deferred: matplotlib (≈ 1 s to import)
 
     out: dict[str, Any] = {}
@@ -298,8 +339,11 @@ def _from_recording(rec_path: Path, *, figures: bool) -> dict[str, Any]:
         out["latency"] = latency_stages(rec)
         if figures:
             m = session_report.report(rec, rec_path.parent, rec_path.stem,
-                                      title=f"Session {rec_path.stem}")
+                                      title=f"Session {rec_path.stem}", truth=truth)
             out["figures"] = [*m.get("figures", []), str(rec_path.with_suffix(".json"))]
+        else:
+            m = session_report.metrics(session_report.series(rec), truth)
+        out["felt_force"] = clean({k: m.get(k) for k in FELT_FORCE_KEYS})
     except Exception as exc:  # noqa: BLE001 - the session itself succeeded: say, go on
         log.warning("figures/latency of %s not computed: %s", rec_path, exc)
     return out

@@ -1,19 +1,23 @@
 """Experiment (iv): a human pick and place through the full path (paper Sec. IV, Figs. 9–10).
 
 ``thimble-host experiment iv [--robots N] [--json] [--out DIR] [--seed S] [--no-noise]
-[--duration S] [--no-progress]`` (``--viewer`` is not used by (iv); the command is in
-``host.cli.experiment``):
+[--duration S] [--hold S] [--no-progress]`` (``--viewer`` is not used by (iv); the command is
+in ``host.cli.experiment``):
 
 - two emulated thimbles (thumb = device 1, index = device 2), each the real device service
   ``python -m pi_thimble.cli run --hardware emulated`` in its own process, Zenoh peer-to-peer
   on 127.0.0.1 with explicit free ports and multicast scouting off;
 - the scripted operator (host.operators.scripted) performing approach, close, lift,
-  carry, place, open, regulating its squeeze from the FSR forces to 12 N;
+  carry, place, open, regulating its squeeze from the FSR forces to 12 N (``--hold S``: it
+  holds the object still at the top of the lift S s longer);
 - the MuJoCo team of N LWR arms holding a box (a cylinder for N ≥ 5), the paper's gains,
   paced to wall time;
 - the session (host.session.loop) records everything into ``<out>/iv_n<N>.mcap``;
   the figures (``iv_n<N>_velocity.png``, ``iv_n<N>_force.png``, like Figs. 9 and 10) and the
-  metrics (``iv_n<N>.json``) are computed from that recording (host.experiments.session_report).
+  metrics (``iv_n<N>.json``) are computed from that recording (host.experiments.session_report);
+- each emulated thimble writes its finger's ground truth to ``<out>/iv_n<N>_<name>.truth.csv``
+  (named in the recording's metadata), against which the report gives the felt force beside
+  the FSR-based figure (host.experiments.felt_truth).
 
 Operator gains: the scripted operator uses the gains of a person adapted to the device
 (``host.operators.scripted.PICK_AND_PLACE_GAINS``, where the reason is given).
@@ -35,6 +39,7 @@ from typing import Any
 
 from pi_thimble.zenoh_session import open_session
 
+from host.experiments import felt_truth
 from host.operators.base import OperatorSource
 from host.operators.scripted import PICK_AND_PLACE_GAINS, ScriptedOperator, ScriptedParams
 from host.recording.recorder import read_recording
@@ -58,6 +63,8 @@ REALTIME_MIN = 0.99
 #: Every pad carries at least this share of the mean pad squeeze (while manipulating).
 PAD_SHARE_MIN = 1.0 / 3.0
 THIMBLES = (("thumb", 1), ("index", 2))
+#: the longest hold of the lifted object that ``--hold`` takes [s]
+MAX_HOLD_S = 3600.0
 
 
 @dataclass(frozen=True)
@@ -76,6 +83,7 @@ class PickPlaceConfig:
     operator_params: dict[str, Any] = field(default_factory=dict)  # ScriptedParams fields
     session_overrides: dict[str, Any] = field(default_factory=dict)  # SessionConfig fields
     services_dir: Path | None = None  # the device services' working directory
+    hold_s: float = 0.0  # the scripted operator holds the lifted object this much longer [s]
 
 
 @dataclass(frozen=True)
@@ -119,16 +127,22 @@ def run_pick_and_place(cfg: PickPlaceConfig | None = None,
     team = open_team(cfg.team, team_config(cfg.team, cfg.n_robots, seed=cfg.seed,
                                            noise=None if cfg.noise else _no_noise()))
     specs = [ThimbleSpec(name, ident, seed=cfg.seed * 10 + ident,
-                         finger_stiffness_n_m=cfg.finger_stiffness) for name, ident in THIMBLES]
+                         finger_stiffness_n_m=cfg.finger_stiffness,
+                         truth_file=truth_file(out, stem, name)) for name, ident in THIMBLES]
     params = ScriptedParams(seed=cfg.seed, finger_names=tuple(n for n, _ in THIMBLES),
-                            **{**PICK_AND_PLACE_GAINS, **cfg.operator_params})
+                            **{**PICK_AND_PLACE_GAINS, **({"hold_s": cfg.hold_s}
+                                                          if cfg.hold_s else {}),
+                               **cfg.operator_params})
     operator: OperatorSource = ScriptedOperator(params, threaded=False)
     if hooks.operator_wrapper is not None:
         operator = hooks.operator_wrapper(operator)
-    scfg = replace(SessionConfig(realtime=cfg.realtime, rendering=cfg.rendering),
-                   **cfg.session_overrides)
+    base = SessionConfig(realtime=cfg.realtime, rendering=cfg.rendering)
+    # a long hold: the session's hard stop that much later
+    scfg = replace(base, **{"max_duration_s": base.max_duration_s + params.hold_s,
+                            **cfg.session_overrides})
     during = hooks.during
     services = ThimbleServices(specs, workdir=cfg.services_dir, one_process=during is None)
+    truth = services.truth_paths
     try:
         services.start()
         with open_session(host_zenoh_config(services.endpoints)) as zs:
@@ -138,18 +152,25 @@ def run_pick_and_place(cfg: PickPlaceConfig | None = None,
                     progress=hooks.progress, view_factory=hooks.view_factory, tap=hooks.tap,
                     during=None if during is None else (lambda sess: during(sess, services)),
                     metadata={"experiment": "iv", "n_robots": cfg.n_robots,
-                              "seed": cfg.seed}))
+                              "seed": cfg.seed, "hold_s": params.hold_s,
+                              felt_truth.METADATA_KEY: felt_truth.truth_metadata(truth,
+                                                                                 rec_path)}))
             finally:
                 for c in clients.values():
                     c.close()
     finally:
         services.close()
         operator.close()
-    m = _metrics(cfg, stem, rec_path, summary, session_report)
+    m = _metrics(cfg, stem, rec_path, summary, session_report, truth)
     wall = time.perf_counter() - wall0
     m["wall_time_s"] = round(wall, 3)
     (out / f"{stem}.json").write_text(json.dumps(session_report.clean(m), indent=2) + "\n")
     return PickPlaceResult(metrics=m, summary=summary, recording=rec_path, wall_s=wall)
+
+
+def truth_file(out: Path, stem: str, name: str) -> Path:
+    """Where a run's emulated thimble ``name`` writes its ground truth: beside the recording."""
+    return (Path(out) / f"{stem}_{name}.truth.csv").absolute()
 
 
 def _no_noise() -> Any:
@@ -167,17 +188,19 @@ SESSION_FIGURES = ("t_end_s", "wall_s", "realtime_factor", "max_lag_s", "operato
 
 
 def _metrics(cfg: PickPlaceConfig, stem: str, rec_path: Path, summary: dict[str, Any],
-             session_report: Any) -> dict[str, Any]:
-    """The report of the recording, the session's figures beside it, and the failures."""
+             session_report: Any, truth: dict[str, Path]) -> dict[str, Any]:
+    """The report of the recording (against the thimbles' truth), the session's figures
+    beside it, and the failures."""
     rec_data = read_recording(rec_path)
     m = session_report.report(rec_data, Path(cfg.out_dir), stem,
-                              title=f"Experiment (iv), N = {cfg.n_robots}")
+                              title=f"Experiment (iv), N = {cfg.n_robots}", truth=truth)
     m.update(pad_share(session_report.series(rec_data)))
     m["n_robots"] = cfg.n_robots
     m["seed"] = cfg.seed
     m["recording"] = str(rec_path)
     m["finger_stiffness_n_m"] = cfg.finger_stiffness
     m["rendering"] = cfg.rendering
+    m["hold_s"] = cfg.hold_s
     m["session"] = {k: summary[k] for k in SESSION_FIGURES if k in summary}
     rtf = summary.get("realtime_factor")
     m["realtime_kept"] = bool(rtf is not None and rtf >= REALTIME_MIN) if cfg.realtime else None

@@ -112,6 +112,8 @@ CASES: list[tuple[str, list[str], int, list[str]]] = [
      ["--out '/proc/nope'", "can write"]),
     ("thimble-host", ["experiment", "v"], 2, ["invalid choice", "'v'"]),
     ("thimble-host", ["experiment", "i", "--robots", "x"], 2, ["--robots", "invalid int", "x"]),
+    ("thimble-host", ["experiment", "iv", "--hold", "-1"], 2, ["--hold -1.0", "0..3600 s"]),
+    ("thimble-host", ["experiment", "i", "--hold", "5"], 2, ["--hold 5.0", "experiment iv"]),
     # --- run
     ("thimble-host", ["run", "--operator", "replay:/nope.mcap"], 2,
      ["--operator 'replay:/nope.mcap'", "exists"]),
@@ -126,6 +128,8 @@ CASES: list[tuple[str, list[str], int, list[str]]] = [
     ("thimble-host", ["run", "--robots", "9"], 2, ["--robots 9", "2..8"]),
     ("thimble-host", ["run", "--duration", "0"], 2, ["--duration 0.0", "> 0"]),
     ("thimble-host", ["run", "--wait", "-1"], 2, ["--wait -1.0", "> 0"]),
+    ("thimble-host", ["run", "--operator", "keyboard", "--hold", "5"], 2,
+     ["--hold 5.0", "--operator scripted"]),
     ("thimble-host", ["run", "--thimbles", "thumb=x"], 2, ["--thimbles 'thumb=x'", "NAME=ID"]),
     ("thimble-host", ["run", "--record", "/proc/nope/r.mcap"], 2,
      ["--record '/proc/nope/r.mcap'", "can write"]),
@@ -147,6 +151,7 @@ CASES: list[tuple[str, list[str], int, list[str]]] = [
     ("thimble-host", ["demo", "--out", "notes.txt"], 2, ["--out 'notes.txt'", "a folder"]),
     ("thimble-host", ["demo", "--out", "/proc/nope"], 2, ["--out '/proc/nope'", "can write"]),
     ("thimble-host", ["demo", "--robots", "1"], 2, ["--robots 1", "2..8"]),
+    ("thimble-host", ["demo", "--hold", "nan"], 2, ["--hold nan", "0..3600 s"]),
     # --- devices
     ("thimble-host", ["devices", "--seconds", "0"], 2, ["--seconds 0.0", "> 0"]),
     ("thimble-host", ["devices", "--mode", "client", "--connect", "tcp/127.0.0.1:{port}"], 1,
