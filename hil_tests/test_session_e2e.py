@@ -6,7 +6,10 @@ One shortened pick and place (approach, close, lift, a short carry), over Zenoh 
 - operator stale (a dropout of the operator's samples) freezes the object reference and
   keeps the grasp;
 - thimble stale (the index device process killed) — control continues, the feedback is marked
-  lost (summary and recording), the grasp holds.
+  lost (summary and recording), the grasp holds;
+- each emulated thimble wrote its finger's ground truth beside the recording, and the report
+  gives the felt force against it beside the FSR-based figure, within the bound
+  docs/session.md states (true error ≤ 10 % rms of F*, |bias| ≤ 5 %).
 Every process is stopped in a finally (ThimbleServices), even on failure.
 """
 
@@ -96,3 +99,20 @@ def test_session_end_to_end_with_faults(tmp_path) -> None:
     after = [x for t, x in st if t > killed["t"] + 0.3]
     assert after and min(x["squeeze_mean"] for x in after) > 5.0
     assert max(o["position"][2] for t, o in obj if t > killed["t"] + 0.3) - z0 > 0.03
+
+    # the felt force against the emulated fingers' ground truth, over the samples of the
+    # FSR-based figure: every State of the thumb joined, the index's up to its kill (SIGKILL
+    # loses what its truth file had not flushed, at most 0.1 s of rows)
+    truth = {n: tmp_path / f"e2e_{n}.truth.csv" for n in ("thumb", "index")}
+    assert m["truth_files"] == {n: str(p) for n, p in truth.items()}
+    assert all(p.exists() for p in truth.values())
+    per = m["felt_force_truth_per_thimble"]
+    figures = {k: m[k] for k in ("felt_force_error_rms_pct", "felt_force_true_error_rms_pct",
+                                 "felt_force_true_bias_pct",
+                                 "felt_force_estimate_error_rms_pct")}
+    print("felt force, FSR-based and true:", figures, per)
+    assert per["thumb"]["samples"] > 100 and per["thumb"]["joined"] == per["thumb"]["samples"]
+    assert per["index"]["joined"] >= per["index"]["samples"] - 12 and per["index"]["joined"] > 50
+    # the bound: the (iv) goal of 10 % rms, and the device's own worst bias (docs/device.md)
+    assert m["felt_force_true_error_rms_pct"] <= 10.0, (figures, per)
+    assert abs(m["felt_force_true_bias_pct"]) <= 5.0, (figures, per)
