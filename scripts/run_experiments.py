@@ -489,6 +489,47 @@ NOTES_LARGE_N = """## What limits N = 6 and 8
   stops; a larger squeeze, a wider pad or a third arm is what holds more.
 """
 
+#: (iv)'s felt force against the emulated fingers' truth: measured by hand (docs/session.md), kept
+#: here so that a regeneration keeps it
+NOTES_IV = """## (iv): the felt force against the truth
+
+Experiment (iv), the human pick and place through the whole system, is described in
+docs/session.md. This section gives what its felt-force figures show against the emulated
+fingers' ground truth. This script does not regenerate it: the runs were made by hand with
+`thimble-host experiment iv --robots 2 --json` and once more with `--hold 120` (the object held
+still at the top of the lift for two more minutes). Seed 0: the fingers are drawn at 698 N/m
+(thumb) and 1227 N/m (index). FORCE rendering. "FSR-based" is the existing
+`felt_force_error_*`: the State's `force` (the device's estimate) against F*. "True" is the
+emulated finger's force against F*, over the same samples (docs/session.md, "Felt force against
+the truth"). Both runs shared this 2-core machine with other test suites: real time was lost
+each time (real-time factor 0.53 and 0.59, the loop stalled for 13 s and 94 s of the session).
+The figures are as measured, with the failures listed.
+
+| run | manipulation [s] | FSR-based rms (max) | true rms (max) | true bias | estimate vs true: rms, bias | States joined | failures |
+|---|---|---|---|---|---|---|---|
+| `--robots 2` | 7.0 | 0.018 N, 1.0 % (0.078 N) | 0.059 N, 3.1 % (0.161 N) | −0.046 N, −2.4 % | 0.058 N, 3.2 %; +2.6 % | 1400 of 1400 | real time lost |
+| `--robots 2 --hold 120` | 127.0 | 0.098 N, 5.2 % (2.15 N) | 0.104 N, 5.5 % (2.15 N) | −0.028 N, −1.5 % | 0.042 N, 2.2 %; +1.2 % | 25396 of 25396 | real time lost; a thimble in SAFE for 0.19 s while held |
+
+Per thimble, in the plain run: the thumb's true error is 4.1 % rms with a bias of −3.8 % (its
+estimate reads 4.0 % high); the index's is 1.8 % with −1.1 %.
+
+At a steady squeeze the FSR-based figure understates the felt-force error about threefold. The
+force loop regulates on the estimate, so the estimate matches F* within 1 %. The finger gets
+2.4 % less than that, because the estimate reads 2.6 % high (the loading's partial hysteresis
+and the press's repeatability: docs/device.md, "What is left, and why").
+
+Over the two-minute hold, the true bias stays between −0.5 and −2.4 % in every 10 s of the
+hold, for both thimbles, with no drift: the estimate corrects the FSR's creep. The rms over the
+hold comes mostly from the host's stalls on the loaded machine. The 10 s segments with a stall
+have 3–16 % rms, FSR-based and true alike. The others have 1.6–2.4 % true and 0.7–1.1 %
+FSR-based:
+
+| hold, from the end of the lift's motion [s] | 0–10 | 10–20 | 20–30 | 30–40 | 40–50 | 50–60 | 60–70 | 70–80 | 80–90 | 90–100 | 100–110 | 110–120 |
+|---|---|---|---|---|---|---|---|---|---|---|---|---|
+| thumb: true bias / true rms [%] | −2.1 / 2.3 | −1.3 / 1.7 | −0.2 / 7.5 | −1.6 / 1.8 | −0.8 / 7.9 | −1.9 / 4.7 | −1.8 / 2.1 | −1.4 / 1.6 | −1.4 / 1.7 | −1.2 / 8.3 | −2.2 / 8.3 | −1.0 / 3.1 |
+| index: true bias / true rms [%] | −2.1 / 2.4 | −1.4 / 1.8 | −2.4 / 16.0 | −1.6 / 1.9 | −0.5 / 5.9 | −1.7 / 3.1 | −1.7 / 2.0 | −1.4 / 1.8 | −1.4 / 1.7 | −0.6 / 7.2 | −2.0 / 7.9 | −0.5 / 3.1 |
+"""  # noqa: E501 - one markdown table row per line
+
 
 def _tables(results: dict, robots: list[int]) -> list[str]:
     L: list[str] = []
@@ -885,6 +926,7 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
         "friction carries the difference. For N ≥ 5 the object is a cylinder.\n"
         "- The squeeze per pad falls with N (30 N / N); the paper, with two arms, squeezed "
         "with 15 N each.\n")
+    L.append(NOTES_IV)
     path = out / "experiments.md"
     path.write_text("\n".join(L) + "\n")
     return path
