@@ -11,11 +11,11 @@ the pick and place and a steady window after it, nothing injected. Measured:
   "commands applied" in its exit log, ``rejected`` in its last State).
 
 `make soak` runs it (CI after `make test`; `make test` leaves it out for its length) with
-``THIMBLE_SOAK_S=300``; without it the window is 30 s. What a 30 s window still proves: a
-leak per control tick or per message (1000 ticks/s in the host; 100 States and 100
-commands/s per thimble) of more than about 20 bytes a tick in the host or 100 bytes a message in a device exceeds the 20 KB/s
-bound within it (measured 1.7-2.0 KB/s for every process, on a machine loaded to 9); slower
-leaks need the long window.
+``THIMBLE_SOAK_S=300``; without it the window is 30 s. What a 30 s window still proves: a leak
+per control tick or per message (1000 ticks/s in the host; 100 States and 100 commands/s per
+thimble) of more than about 20 bytes a tick in the host or 100 bytes a message in a device
+exceeds the 20 KB/s bound within it (measured 1.7-2.0 KB/s for every process, on a machine
+loaded to 9); slower leaks need the long window.
 """
 
 from __future__ import annotations
