@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.exceptions import McapError
 from pi_thimble.emulator.truth import Truth, TruthFormatError, read_truth
 
 from host.recording.recorder import read_metadata
@@ -217,7 +218,7 @@ def recorded_truth_files(recording: Path) -> dict[str, Path] | None:
     try:
         raw = read_metadata(recording).get("session", {}).get(METADATA_KEY)
         named = json.loads(raw) if raw else None
-    except (OSError, ValueError):
+    except (OSError, ValueError, McapError):  # unreadable or cut short: no truth named
         return None
     if not isinstance(named, dict) or not named:
         return None
