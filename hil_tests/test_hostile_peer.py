@@ -152,7 +152,9 @@ def test_hostile_peer_rejected_counted_limits_kept(service_factory, free_port_fa
         st_msg = encode(dataclasses.replace(before, seq=before.seq + 1))
         frames += [(Reject.BAD_TYPE, st_msg)] * 3  # a State on the command key
         with lock:
-            replays = list(captured[-40:-10])  # the host's own, 0.1..0.4 s old
+            # the host's own, 0.1..0.4 s old, of this epoch (on a busy machine the first
+            # ones went out before the host had heard a State: epoch 0, WRONG_EPOCH)
+            replays = [c for c in captured[-40:-10] if c.epoch == EPOCH[0]]
         for r, f in frames:
             pub.put(f)
             sent[r] += 1
