@@ -37,17 +37,19 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, SupportsFloat, TypedDict
 
 import numpy as np
+import numpy.typing as npt
 import pyarrow as pa  # type: ignore[import-untyped]  # pyarrow ships no type hints
 import pyarrow.parquet as pq  # type: ignore[import-untyped]  # the same
 
 from host.export.common import Recording, staged_output
 from host.ros2.topics import joint_names
 
-__all__ = ["export_lerobot", "features_of", "frames_of", "CODEBASE_VERSION", "QUANTILES"]
+__all__ = ["export_lerobot", "features_of", "Feature", "frames_of", "CODEBASE_VERSION", "QUANTILES"]
 
 CODEBASE_VERSION = "v3.0"
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
@@ -57,34 +59,42 @@ TASK = "cooperative pick and place with a robot team, teleoperated with fingerti
 _TWIST = ("vx", "vy", "vz", "wx", "wy", "wz")
 
 
-def _f(x: Any) -> float:
+def _f(x: SupportsFloat | str | None) -> float:
     return math.nan if x is None else float(x)
 
 
-def _flat(x: Any) -> list[float]:
+def _flat(x: npt.ArrayLike) -> list[float]:
     a = np.asarray([_f(v) for v in np.asarray(x, dtype=object).reshape(-1)], dtype=float)
     return a.tolist()
 
 
-def features_of(n: int, thimbles: list[str]) -> dict[str, dict[str, Any]]:
+class Feature(TypedDict):
+    """One feature of info.json: its values' type, their shape and their names."""
+
+    dtype: str
+    shape: list[int]
+    names: list[str] | None
+
+
+def features_of(n: int, thimbles: list[str]) -> dict[str, Feature]:
     """The dataset's features for N arms and these thimbles (info.json's ``features``)."""
-    feats: dict[str, dict[str, Any]] = {
-        "observation.state": {"names": joint_names(n)},
-        "observation.velocity": {"names": [f"{j}_vel" for j in joint_names(n)]},
-        "observation.ee_pose": {"names": [f"r{i}_{c}" for i in range(n)
-                                          for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]},
-        "observation.wrist_wrench": {"names": [f"r{i}_{c}" for i in range(n)
-                                               for c in ("fx", "fy", "fz", "tx", "ty", "tz")]},
-        "observation.internal_force": {"names": ["sigma"]},
+    names: dict[str, list[str]] = {
+        "observation.state": joint_names(n),
+        "observation.velocity": [f"{j}_vel" for j in joint_names(n)],
+        "observation.ee_pose": [f"r{i}_{c}" for i in range(n)
+                                for c in ("x", "y", "z", "qw", "qx", "qy", "qz")],
+        "observation.wrist_wrench": [f"r{i}_{c}" for i in range(n)
+                                     for c in ("fx", "fy", "fz", "tx", "ty", "tz")],
+        "observation.internal_force": ["sigma"],
     }
     if thimbles:
-        feats["observation.thimble_force"] = {"names": list(thimbles)}
-        feats["observation.thimble_force_asked"] = {"names": list(thimbles)}
-    feats["action"] = {"names": [f"v_c_{c}" for c in _TWIST]
+        names["observation.thimble_force"] = list(thimbles)
+        names["observation.thimble_force_asked"] = list(thimbles)
+    names["action"] = ([f"v_c_{c}" for c in _TWIST]
                        + [f"v_r{j}_{c}" for j in range(n - 1) for c in _TWIST]
-                       + [f"{t}_force_target" for t in thimbles]}
-    for v in feats.values():
-        v.update(dtype="float32", shape=[len(v["names"])])
+                       + [f"{t}_force_target" for t in thimbles])
+    feats: dict[str, Feature] = {k: {"names": v, "dtype": "float32", "shape": [len(v)]}
+                                 for k, v in names.items()}
     for k in ("timestamp",):
         feats[k] = {"dtype": "float32", "shape": [1], "names": None}
     for k in ("frame_index", "episode_index", "index", "task_index"):
@@ -92,7 +102,8 @@ def features_of(n: int, thimbles: list[str]) -> dict[str, dict[str, Any]]:
     return feats
 
 
-def _stream(rec: Recording, channel: str, fn: Any) -> tuple[np.ndarray, list[list[float]]]:
+def _stream(rec: Recording, channel: str, fn: Callable[[Any], list[float] | None]
+            ) -> tuple[np.ndarray, list[list[float]]]:
     ts, vals = [], []
     for t, m in rec.channels.get(channel, []):
         v = fn(m)
@@ -205,7 +216,7 @@ def export_lerobot(rec: Recording, out: Path, fps: float = 50.0) -> dict[str, An
         "splits": {"train": "0:1"}, "data_path": DATA_PATH, "video_path": None,
         "features": feats,
     }
-    episode: dict[str, Any] = {
+    episode: dict[str, list[object]] = {
         "episode_index": [0], "tasks": [[TASK]], "length": [count],
         "data/chunk_index": [0], "data/file_index": [0],
         "dataset_from_index": [0], "dataset_to_index": [count],

@@ -23,11 +23,17 @@ plus t, wall clock), so ``ros2 bag play`` replays the session at its own pace.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, SupportsFloat
 
 import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:  # the export extra: imported at run time only by export_rosbag2
+    from rosbags.interfaces import Connection
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys.store import MsgType, Typestore
 
 from host.export.common import Recording, staged_output
 from host.ros2.topics import joint_names, thimble_frame, thimble_joint_names
@@ -36,17 +42,19 @@ __all__ = ["export_rosbag2", "STORE"]
 
 STORE = "ROS2_KILTED"  #: the rosbags type store: the message definitions of ROS 2 Kilted
 
+_Vec = Sequence[float] | np.ndarray  #: a vector's (or quaternion's, w first) numbers
+
 
 class _Bag:
     """The rosbags writer and its connections, one per topic."""
 
-    def __init__(self, writer: Any, typestore: Any) -> None:
+    def __init__(self, writer: Writer, typestore: Typestore) -> None:
         self.w, self.ts = writer, typestore
-        self.T = typestore.types
-        self.conns: dict[str, Any] = {}
+        self.T: dict[str, type[MsgType]] = typestore.types
+        self.conns: dict[str, Connection] = {}
         self.counts: dict[str, int] = {}
 
-    def put(self, topic: str, msgtype: str, ns: int, msg: Any) -> None:
+    def put(self, topic: str, msgtype: str, ns: int, msg: MsgType) -> None:
         c = self.conns.get(topic)
         if c is None:
             c = self.conns[topic] = self.w.add_connection(topic, msgtype, typestore=self.ts)
@@ -55,14 +63,14 @@ class _Bag:
         self.counts[topic] += 1
 
     # message builders
-    def header(self, ns: int, frame: str) -> Any:
+    def header(self, ns: int, frame: str) -> MsgType:
         T = self.T
         return T["std_msgs/msg/Header"](
             stamp=T["builtin_interfaces/msg/Time"](sec=int(ns // 1_000_000_000),
                                                    nanosec=int(ns % 1_000_000_000)),
             frame_id=frame)
 
-    def pose(self, ns: int, p: Any, q: Any, frame: str = "world") -> Any:
+    def pose(self, ns: int, p: _Vec, q: _Vec, frame: str = "world") -> MsgType:
         T = self.T
         return T["geometry_msgs/msg/PoseStamped"](
             header=self.header(ns, frame),
@@ -71,21 +79,22 @@ class _Bag:
                                                       z=float(p[2])),
                 orientation=self.quat(q)))
 
-    def quat(self, q: Any) -> Any:  # q: w, x, y, z
+    def quat(self, q: _Vec) -> MsgType:  # q: w, x, y, z
         return self.T["geometry_msgs/msg/Quaternion"](x=float(q[1]), y=float(q[2]),
                                                       z=float(q[3]), w=float(q[0]))
 
-    def vec(self, v: Any) -> Any:
+    def vec(self, v: _Vec) -> MsgType:
         return self.T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]),
                                                    z=float(v[2]))
 
-    def wrench(self, ns: int, frame: str, f: Any, tq: Any = (0.0, 0.0, 0.0)) -> Any:
+    def wrench(self, ns: int, frame: str, f: _Vec, tq: _Vec = (0.0, 0.0, 0.0)) -> MsgType:
         T = self.T
         return T["geometry_msgs/msg/WrenchStamped"](
             header=self.header(ns, frame),
             wrench=T["geometry_msgs/msg/Wrench"](force=self.vec(f), torque=self.vec(tq)))
 
-    def joints(self, ns: int, names: list[str], pos: Any, vel: Any = (), eff: Any = ()) -> Any:
+    def joints(self, ns: int, names: list[str], pos: _Vec, vel: _Vec = (),
+               eff: _Vec = ()) -> MsgType:
         return self.T["sensor_msgs/msg/JointState"](
             header=self.header(ns, ""), name=list(names),
             position=np.asarray(pos, dtype=np.float64).reshape(-1),
@@ -93,13 +102,13 @@ class _Bag:
             effort=np.asarray(eff, dtype=np.float64).reshape(-1))
 
 
-def _num(x: Any) -> float:
+def _num(x: SupportsFloat | str | None) -> float:
     return math.nan if x is None else float(x)
 
 
-def _arr(x: Any) -> np.ndarray:
-    return np.array([[_num(v) for v in row] for row in x] if x and isinstance(x[0], list)
-                    else [_num(v) for v in x], dtype=float)
+def _arr(x: npt.ArrayLike) -> np.ndarray:
+    """Numbers (or rows of numbers) as floats; a None (JSON's NaN) becomes NaN."""
+    return np.array(x, dtype=float)
 
 
 def _team(bag: _Bag, rec: Recording) -> None:

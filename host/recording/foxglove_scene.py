@@ -17,8 +17,9 @@ recorder process (``host.recording.process``) turns them into messages.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -37,7 +38,7 @@ _CYLINDER = {"type": "object", "properties": {
     "pose": _POSE, "size": _VEC3, "bottom_scale": {"type": "number"},
     "top_scale": {"type": "number"}, "color": _COLOR}}
 
-FRAME_TRANSFORMS_SCHEMA: dict[str, Any] = {
+FRAME_TRANSFORMS_SCHEMA: dict[str, object] = {
     "title": "foxglove.FrameTransforms",
     "description": "A set of transforms between frames",
     "type": "object",
@@ -48,7 +49,7 @@ FRAME_TRANSFORMS_SCHEMA: dict[str, Any] = {
                        "rotation": _QUAT}}}},
 }
 
-SCENE_UPDATE_SCHEMA: dict[str, Any] = {
+SCENE_UPDATE_SCHEMA: dict[str, object] = {
     "title": "foxglove.SceneUpdate",
     "description": "Entities to add or replace in a 3-D scene",
     "type": "object",
@@ -77,11 +78,11 @@ def stamp(ns: int) -> dict[str, int]:
     return {"sec": int(ns // 1_000_000_000), "nsec": int(ns % 1_000_000_000)}
 
 
-def _quat_wxyz(q: Any) -> dict[str, float]:
+def _quat_wxyz(q: Sequence[float] | np.ndarray) -> dict[str, float]:
     return {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}
 
 
-def _vec(p: Any) -> dict[str, float]:
+def _vec(p: Sequence[float] | np.ndarray) -> dict[str, float]:
     return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
 
 
@@ -123,7 +124,7 @@ class SceneLayout:
 
 
 def frame_transforms(layout: SceneLayout, xpos: np.ndarray, xquat: np.ndarray,
-                     ns: int) -> dict[str, Any]:
+                     ns: int) -> dict[str, object]:
     """``/tf``: world → body for every body; ``xpos`` (nbody, 3) [m], ``xquat`` (nbody, 4)."""
     ts = stamp(ns)
     return {"transforms": [
@@ -133,14 +134,14 @@ def frame_transforms(layout: SceneLayout, xpos: np.ndarray, xquat: np.ndarray,
 
 
 def scene_update(layout: SceneLayout, geom_xpos: np.ndarray, geom_xquat: np.ndarray,
-                 ns: int) -> dict[str, Any]:
+                 ns: int) -> dict[str, object]:
     """``/scene``: one entity per arm, the object and the table; ``geom_xpos`` (ngeom, 3) [m],
     ``geom_xquat`` (ngeom, 4) wxyz."""
-    ents: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    ents: dict[str, dict[str, list[dict[str, object]]]] = {}
     for g, ent_name, shape, size, color in layout.geoms:
         ent = ents.setdefault(ent_name, {"cubes": [], "spheres": [], "cylinders": []})
         pose = {"position": _vec(geom_xpos[g]), "orientation": _quat_wxyz(geom_xquat[g])}
-        item: dict[str, Any] = {"pose": pose, "size": _vec(size), "color": color}
+        item: dict[str, object] = {"pose": pose, "size": _vec(size), "color": color}
         if shape == "cylinder":
             item.update(bottom_scale=1.0, top_scale=1.0)
         ent[shape + "s"].append(item)
@@ -175,7 +176,17 @@ class SceneFrame:
     geom_xmat: np.ndarray | None = None  # (ngeom, 9)
 
 
-def write_scene_frame(rec: Any, layout: SceneLayout, f: SceneFrame) -> None:
+class SceneSink(Protocol):
+    """What the scene is encoded on (a Recorder): its channels' declaration and JSON
+    messages."""
+
+    def register(self, channel: str, schema: Mapping[str, object] | None = None,
+                 example: object = None, schema_name: str | None = None) -> None: ...
+
+    def write_json(self, channel: str, t: float, message: dict[str, object]) -> None: ...
+
+
+def write_scene_frame(rec: SceneSink, layout: SceneLayout, f: SceneFrame) -> None:
     """Write ``f`` as ``/tf`` (and ``/scene``) on ``rec`` (a Recorder): the encoding."""
     rec.write_json(TF_CHANNEL, f.t, frame_transforms(layout, f.xpos, f.xquat, f.ns))
     if f.geom_xpos is not None and f.geom_xmat is not None:
@@ -183,7 +194,7 @@ def write_scene_frame(rec: Any, layout: SceneLayout, f: SceneFrame) -> None:
                                                         geom_quats(f.geom_xmat), f.ns))
 
 
-def register_scene(rec: Any) -> None:
+def register_scene(rec: SceneSink) -> None:
     """Declare ``/tf`` and ``/scene`` on ``rec`` with Foxglove's schema names."""
     rec.register(TF_CHANNEL, FRAME_TRANSFORMS_SCHEMA, schema_name="foxglove.FrameTransforms")
     rec.register(SCENE_CHANNEL, SCENE_UPDATE_SCHEMA, schema_name="foxglove.SceneUpdate")
@@ -213,7 +224,7 @@ class SceneRecorder:
             else:
                 register_scene(recorder)
 
-    def write(self, channel: str, t: float, message: Any) -> None:
+    def write(self, channel: str, t: float, message: object) -> None:
         self._rec.write(channel, t, message)
         d = self._data
         if (channel == "/robots/state" and self._layout is not None and d is not None

@@ -74,7 +74,7 @@ log = logging.getLogger(__name__)
 _FRAME = struct.Struct("<I")  # little-endian payload length [B]
 
 
-def _frame(call: tuple[Any, ...]) -> bytes:
+def _frame(call: tuple[object, ...]) -> bytes:
     data = pickle.dumps(call, protocol=pickle.HIGHEST_PROTOCOL)
     return _FRAME.pack(len(data)) + data
 
@@ -135,7 +135,7 @@ class RecorderProcess(RecorderBase):
         os.set_blocking(self._fd, False)  # from here on the caller never waits for the child
 
     # -- the hand-over
-    def _enqueue(self, call: tuple[Any, ...], channel: str) -> bool:
+    def _enqueue(self, call: tuple[object, ...], channel: str) -> bool:
         """Append one call to the hand-over (lock held); False when it was dropped."""
         data = _frame(call)
         held = len(self._pending) - self._head
@@ -219,7 +219,7 @@ class RecorderProcess(RecorderBase):
 
     # -- the Recorder's interface
     def register(self, channel: str, schema: Mapping[str, Any] | None = None,
-                 example: Any = None, schema_name: str | None = None) -> None:
+                 example: object = None, schema_name: str | None = None) -> None:
         """`Recorder.register`, in the child."""
         check_channel(channel)
         with self._lock:
@@ -228,7 +228,7 @@ class RecorderProcess(RecorderBase):
                            example, schema_name), channel)
             self._counts.setdefault(channel, 0)
 
-    def write(self, channel: str, t: float, message: Any) -> None:
+    def write(self, channel: str, t: float, message: object) -> None:
         """`Recorder.write`: the message is copied now, encoded and written in the child."""
         self._write("write", channel, t, message)
 
@@ -254,7 +254,7 @@ class RecorderProcess(RecorderBase):
                 if frame.geom_xpos is not None:
                     self._counts[SCENE_CHANNEL] += 1
 
-    def _write(self, op: str, channel: str, t: float, message: Any) -> None:
+    def _write(self, op: str, channel: str, t: float, message: object) -> None:
         check_channel(channel)
         time_to_ns(t)
         with self._lock:
@@ -367,7 +367,7 @@ class RecorderProcess(RecorderBase):
 
 # ---------------------------------------------------------------- the child
 
-def _report(out: IO[bytes], **fields: Any) -> None:
+def _report(out: IO[bytes], **fields: object) -> None:
     out.write((json.dumps(fields) + "\n").encode())
     out.flush()
 

@@ -117,7 +117,7 @@ def to_jsonable(obj: Any) -> Any:
     return _to_jsonable_other(obj)
 
 
-def _to_jsonable_other(obj: Any) -> Any:
+def _to_jsonable_other(obj: object) -> Any:
     if obj is None or isinstance(obj, bool | str):
         return obj
     if isinstance(obj, enum.Enum):  # by name: a viewer shows "ACTIVE", not 1
@@ -149,7 +149,7 @@ def _to_jsonable_other(obj: Any) -> Any:
                          "dataclasses, enums")
 
 
-def infer_schema(value: Any, title: str | None = None) -> dict[str, Any]:
+def infer_schema(value: object, title: str | None = None) -> dict[str, Any]:
     """A JSON schema describing a JSON-ready value (numbers nullable, since NaN -> null)."""
     if isinstance(value, bool):
         s: dict[str, Any] = {"type": "boolean"}
@@ -173,7 +173,7 @@ def infer_schema(value: Any, title: str | None = None) -> dict[str, Any]:
     return s
 
 
-def encode_message(message: Any) -> bytes:
+def encode_message(message: object) -> bytes:
     """JSON bytes of a message (after `to_jsonable`)."""
     return json.dumps(to_jsonable(message), allow_nan=False, separators=(",", ":")).encode()
 
@@ -232,7 +232,7 @@ class MessageSink(Protocol):
     """What the session writes on: a recorder (`Recorder`, `RecorderProcess`) or a tap
     around one (the scene, the live view)."""
 
-    def write(self, channel: str, t: float, message: Any) -> None: ...
+    def write(self, channel: str, t: float, message: object) -> None: ...
 
     @property
     def counts(self) -> dict[str, int]: ...
@@ -246,7 +246,7 @@ class RecorderBase:
     _lock: threading.Lock
     _counts: dict[str, int]
 
-    def write(self, channel: str, t: float, message: Any) -> None:
+    def write(self, channel: str, t: float, message: object) -> None:
         raise NotImplementedError
 
     def close(self) -> None:
@@ -312,7 +312,7 @@ class Recorder(RecorderBase):
 
     # -- channels
     def register(self, channel: str, schema: Mapping[str, Any] | None = None,
-                 example: Any = None, schema_name: str | None = None) -> None:
+                 example: object = None, schema_name: str | None = None) -> None:
         """Declare a channel with a JSON schema (or one inferred from `example`); idempotent.
         ``schema_name``: the schema's name (default: the topic, '/robots/state' →
         'robots.state'); a well-known one such as 'foxglove.FrameTransforms' lets viewers
@@ -322,7 +322,7 @@ class Recorder(RecorderBase):
             self._register_locked(channel, schema, example, schema_name)
 
     def _register_locked(self, channel: str, schema: Mapping[str, Any] | None,
-                         example: Any, schema_name: str | None = None) -> int:
+                         example: object, schema_name: str | None = None) -> int:
         if channel in self._channels:
             return self._channels[channel]
         w = self._require_open()
@@ -347,7 +347,7 @@ class Recorder(RecorderBase):
         return self._writer
 
     # -- messages
-    def write(self, channel: str, t: float, message: Any) -> None:
+    def write(self, channel: str, t: float, message: object) -> None:
         """Record `message` (a dict, dataclass or `Recordable`) on `channel` at time t [s].
 
         Thread-safe. The first message on an undeclared channel defines its inferred schema.
@@ -359,7 +359,7 @@ class Recorder(RecorderBase):
         hundreds of numbers per message skips the conversion walk."""
         self._write_data(channel, t, encode_json_message(message), message)
 
-    def _write_data(self, channel: str, t: float, data: bytes, message: Any) -> None:
+    def _write_data(self, channel: str, t: float, data: bytes, message: object) -> None:
         check_channel(channel)
         ns = self.time_origin_ns + time_to_ns(t)
         with self._lock:

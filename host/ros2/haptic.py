@@ -44,7 +44,8 @@ from host.controller.mappings import S_H, ThimbleLimits, backward_mapping
 from host.controller.rendering import force_command
 from host.operators.base import HandPose, OperatorSample, OperatorSource, SteppedSource
 from host.ros2.env import Ros2Error
-from host.ros2.process import NodeProcess
+from host.ros2.process import NodeClosed, NodeProcess
+from host.ros2.wire import Subscription
 from host.session.config import SessionConfig
 from host.session.steps import thimble_frames
 
@@ -148,7 +149,7 @@ class HapticDevice:
         self._t0 = time.monotonic()
         self._rest = rest_hand([t.name for t in self.thimbles])
         self.log = _Log()
-        subs = [{"kind": k, "topic": t} for k, t in (("grasp", cfg.grasp_topic),
+        subs: list[Subscription] = [{"kind": k, "topic": t} for k, t in (("grasp", cfg.grasp_topic),
                                                      ("wrench", cfg.wrench_topic)) if t]
         self.node = NodeProcess({"node": cfg.node_name, "subscribe": subs},
                                 on_frame=self._on_frame, domain_id=domain_id, eager=True)
@@ -324,7 +325,7 @@ class HapticDevice:
             "node": self.node.handover(),
         }
 
-    def close(self) -> dict[str, Any]:
+    def close(self) -> NodeClosed:
         return self.node.close()
 
     def __enter__(self) -> HapticDevice:

@@ -22,27 +22,93 @@ import signal
 import sys
 import threading
 import time
-from typing import IO, Any
+from collections.abc import Callable, Mapping, Sequence
+from typing import IO, TYPE_CHECKING, Protocol
 
 from host.ros2.topics import WORLD, joint_names, thimble_frame, thimble_joint_names
-from host.ros2.wire import frame, read_frame
+from host.ros2.wire import NodeConfig, NodeReady, NodeStats, Subscription, frame, read_frame
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    _Vec = Sequence[float] | np.ndarray  #: a vector's numbers (a quaternion's: w, x, y, z)
+    _Rows = Sequence[Sequence[float]] | np.ndarray  #: one vector per arm
 
 log = logging.getLogger(__name__)
 
 
-def _stamp(msg: Any, ns: int) -> None:
+# The parts of the ROS 2 messages and publishers used here (rclpy and the message packages are
+# installed in the ROS 2 venv only, without type hints).
+class _Time(Protocol):
+    sec: int
+    nanosec: int
+
+
+class _Header(Protocol):
+    stamp: _Time
+    frame_id: str
+
+
+class _Stamped(Protocol):
+    header: _Header
+
+
+class _Vector3(Protocol):
+    x: float
+    y: float
+    z: float
+
+
+class _Quaternion(Protocol):
+    w: float
+    x: float
+    y: float
+    z: float
+
+
+class _Pose(Protocol):
+    position: _Vector3
+    orientation: _Quaternion
+
+
+class _PoseStamped(Protocol):
+    header: _Header
+    pose: _Pose
+
+
+class _Wrench(Protocol):
+    force: _Vector3
+    torque: _Vector3
+
+
+class _WrenchStamped(Protocol):
+    header: _Header
+    wrench: _Wrench
+
+
+class _TFMessage(Protocol):
+    transforms: list[object]
+
+
+class _Publisher(Protocol):
+    def publish(self, msg: object) -> None: ...
+
+    def get_subscription_count(self) -> int: ...
+
+
+def _stamp(msg: _Stamped, ns: int) -> None:
     msg.header.stamp.sec = int(ns // 1_000_000_000)
     msg.header.stamp.nanosec = int(ns % 1_000_000_000)
 
 
-def _ns(stamp: Any) -> int:
+def _ns(stamp: _Time) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 class Node:
     """The publishers and subscriptions of one node (module doc)."""
 
-    def __init__(self, cfg: dict[str, Any], out: IO[bytes]) -> None:
+    def __init__(self, cfg: NodeConfig, out: IO[bytes]) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import (
@@ -63,7 +129,7 @@ class Node:
         self.latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                                   reliability=ReliabilityPolicy.RELIABLE,
                                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.pubs: dict[str, Any] = {}
+        self.pubs: dict[str, _Publisher] = {}
         self.published: dict[str, int] = {}
         self.received: dict[str, int] = {}
         self.modes: dict[str, str] = {}
@@ -71,7 +137,7 @@ class Node:
         self._next_tf = -math.inf
         try:
             from tf2_msgs.msg import TFMessage  # not in the PyPI wheels; a ROS install has it
-            self.tf_type: Any = TFMessage
+            self.tf_type: Callable[[], _TFMessage] | None = TFMessage
         except ImportError:
             self.tf_type = None
         self.n_robots = int(cfg.get("n_robots", 0))
@@ -90,7 +156,7 @@ class Node:
         except Exception as exc:  # noqa: BLE001 - the executor shuts down at exit
             log.debug("executor stopped: %s", exc)
 
-    def send(self, call: tuple[Any, ...]) -> None:
+    def send(self, call: tuple[object, ...]) -> None:
         data = frame(call)
         with self.out_lock:
             try:
@@ -99,7 +165,7 @@ class Node:
             except (BrokenPipeError, ValueError, OSError) as exc:  # the host is gone
                 log.debug("host gone: %s", exc)
 
-    def pub(self, topic: str, kind: str, latched: bool = False) -> Any:
+    def pub(self, topic: str, kind: str, latched: bool = False) -> _Publisher:
         p = self.pubs.get(topic)
         if p is None:
             p = self.node.create_publisher(self._type(kind), topic,
@@ -108,12 +174,12 @@ class Node:
             self.published[topic] = 0
         return p
 
-    def put(self, topic: str, kind: str, msg: Any, latched: bool = False) -> None:
+    def put(self, topic: str, kind: str, msg: object, latched: bool = False) -> None:
         self.pub(topic, kind, latched).publish(msg)
         self.published[topic] += 1
 
     @staticmethod
-    def _type(kind: str) -> Any:
+    def _type(kind: str) -> type:
         if kind == "JointState":
             from sensor_msgs.msg import JointState
             return JointState
@@ -126,13 +192,13 @@ class Node:
         from geometry_msgs import msg
         return getattr(msg, kind)
 
-    def _subscribe(self, sub: dict[str, Any]) -> None:
+    def _subscribe(self, sub: Subscription) -> None:
         from geometry_msgs.msg import PoseStamped, WrenchStamped
 
         kind, topic = str(sub["kind"]), str(sub["topic"])
         self.received[topic] = 0
         if kind in ("wrench", "grasp"):
-            def on_wrench(m: Any, kind: str = kind, topic: str = topic) -> None:
+            def on_wrench(m: _WrenchStamped, kind: str = kind, topic: str = topic) -> None:
                 t_rx = time.monotonic()
                 self.received[topic] += 1
                 f, tq = m.wrench.force, m.wrench.torque
@@ -142,7 +208,7 @@ class Node:
         elif kind == "pose":
             key = str(sub["key"])
 
-            def on_pose(m: Any, key: str = key, topic: str = topic) -> None:
+            def on_pose(m: _PoseStamped, key: str = key, topic: str = topic) -> None:
                 t_rx = time.monotonic()
                 self.received[topic] += 1
                 p, q = m.pose.position, m.pose.orientation
@@ -153,10 +219,10 @@ class Node:
             raise ValueError(f"subscription kind {kind!r}: allowed wrench, grasp, pose")
 
     # ------------------------------------------------------------------ messages
-    def _pose(self, ns: int, p: Any, q: Any, frame_id: str = WORLD) -> Any:
+    def _pose(self, ns: int, p: _Vec, q: _Vec, frame_id: str = WORLD) -> _PoseStamped:
         from geometry_msgs.msg import PoseStamped
 
-        m = PoseStamped()
+        m: _PoseStamped = PoseStamped()
         _stamp(m, ns)
         m.header.frame_id = frame_id
         m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in p[:3])
@@ -164,10 +230,11 @@ class Node:
         o.w, o.x, o.y, o.z = (float(x) for x in q[:4])
         return m
 
-    def _wrench(self, ns: int, frame_id: str, f: Any, tq: Any = (0.0, 0.0, 0.0)) -> Any:
+    def _wrench(self, ns: int, frame_id: str, f: _Vec, tq: _Vec = (0.0, 0.0, 0.0)
+                ) -> _WrenchStamped:
         from geometry_msgs.msg import WrenchStamped
 
-        m = WrenchStamped()
+        m: _WrenchStamped = WrenchStamped()
         _stamp(m, ns)
         m.header.frame_id = frame_id
         w = m.wrench
@@ -175,7 +242,7 @@ class Node:
         w.torque.x, w.torque.y, w.torque.z = (float(x) for x in tq[:3])
         return m
 
-    def on_team(self, ns: int, q: Any, dq: Any, tau: Any, p: Any, quat: Any) -> None:
+    def on_team(self, ns: int, q: _Rows, dq: _Rows, tau: _Rows, p: _Rows, quat: _Rows) -> None:
         from sensor_msgs.msg import JointState
 
         n = len(q)
@@ -195,9 +262,11 @@ class Node:
             self._next_tf = t + self.tf_dt * 0.999
             self._tf(ns, [(f"r{i}_ee", p[i], quat[i]) for i in range(n)])
 
-    def _tf(self, ns: int, frames: list[tuple[str, Any, Any]]) -> None:
+    def _tf(self, ns: int, frames: list[tuple[str, _Vec, _Vec]]) -> None:
         from geometry_msgs.msg import TransformStamped
 
+        if self.tf_type is None:
+            return
         m = self.tf_type()
         for child, p, q in frames:
             ts = TransformStamped()
@@ -211,11 +280,11 @@ class Node:
             m.transforms.append(ts)
         self.put("/tf", "TFMessage", m)
 
-    def on_wrenches(self, ns: int, h_m: Any) -> None:
+    def on_wrenches(self, ns: int, h_m: _Rows) -> None:
         for i, h in enumerate(h_m):
             self.put(f"/r{i}/wrench", "WrenchStamped", self._wrench(ns, WORLD, h[:3], h[3:6]))
 
-    def on_object(self, ns: int, p: Any, q: Any) -> None:
+    def on_object(self, ns: int, p: _Vec, q: _Vec) -> None:
         self.put("/object/pose", "PoseStamped", self._pose(ns, p, q))
         if self.tf_type is not None:
             self._tf(ns, [("object", p, q)])
@@ -226,7 +295,7 @@ class Node:
         self.put("/internal_force", "Float64", Float64(data=float(sigma)))
 
     def on_thimble_state(self, ns: int, name: str, force: float, alpha: float, beta: float,
-                         d: float, pulses_us: Any, mode: str) -> None:
+                         d: float, pulses_us: Sequence[float], mode: str) -> None:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import String
 
@@ -250,8 +319,8 @@ class Node:
         self.put(f"/thimble/{name}/force_target", "WrenchStamped",
                  self._wrench(ns, thimble_frame(name), [k * x for x in v]))
 
-    def on_operator(self, ns: int, namespace: str, names: Any, tips: Any, valid: Any,
-                    hand_p: Any, hand_q: Any) -> None:
+    def on_operator(self, ns: int, namespace: str, names: Sequence[str], tips: _Rows,
+                    valid: Sequence[bool], hand_p: _Vec | None, hand_q: _Vec | None) -> None:
         ns_ = namespace.rstrip("/")
         for name, tip, ok in zip(names, tips, valid, strict=False):
             if ok and all(math.isfinite(float(x)) for x in tip[:3]):
@@ -260,7 +329,7 @@ class Node:
         if hand_p is not None and hand_q is not None:
             self.put(f"{ns_}/hand", "PoseStamped", self._pose(ns, hand_p, hand_q))
 
-    def on_wrench_out(self, topic: str, force: Any, frame_id: str = WORLD) -> None:
+    def on_wrench_out(self, topic: str, force: _Vec, frame_id: str = WORLD) -> None:
         """Publish a WrenchStamped stamped with the wall clock just before it goes out (the
         latency benchmark's publisher)."""
         m = self._wrench(0, frame_id, force[:3], force[3:6] if len(force) >= 6
@@ -268,12 +337,14 @@ class Node:
         _stamp(m, time.time_ns())
         self.put(topic, "WrenchStamped", m)
 
-    def handle(self, call: tuple[Any, ...]) -> None:
+    def handle(self, call: tuple[object, ...]) -> None:
         op, args = call[0], call[1:]
-        handler: Any = {"team": self.on_team, "wrench": self.on_wrenches, "object": self.on_object,
-                   "sigma": self.on_sigma, "thimble_state": self.on_thimble_state,
-                   "thimble_target": self.on_thimble_target,
-                   "operator": self.on_operator, "wrench_out": self.on_wrench_out}.get(op)
+        handlers: Mapping[object, Callable[..., None]] = {
+            "team": self.on_team, "wrench": self.on_wrenches, "object": self.on_object,
+            "sigma": self.on_sigma, "thimble_state": self.on_thimble_state,
+            "thimble_target": self.on_thimble_target,
+            "operator": self.on_operator, "wrench_out": self.on_wrench_out}
+        handler = handlers.get(op)
         if handler is None:
             raise ValueError(f"frame {op!r}")
         handler(*args)
@@ -295,7 +366,7 @@ def child_main(inp: IO[bytes], out: IO[bytes]) -> int:
         out.write(frame(("error", "the first frame must be ('config', {...})")))
         out.flush()
         return 2
-    cfg = dict(first[1])
+    cfg: NodeConfig = first[1]  # a dict: the host sends NodeProcess's config
     sched = "inherited"
     if int(cfg.get("nice", 0)) > 0:  # a best-effort publisher yields the cores to the session
         os.nice(int(cfg["nice"]))
@@ -307,10 +378,11 @@ def child_main(inp: IO[bytes], out: IO[bytes]) -> int:
                                   f"{exc}")))
         out.flush()
         return 2
-    node.send(("ready", {"rmw": os.environ.get("RMW_IMPLEMENTATION", ""), "scheduling": sched,
-                         "tf": node.tf_type is not None,
-                         "domain": os.environ.get("ROS_DOMAIN_ID", "0"),
-                         "discovery": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "")}))
+    ready: NodeReady = {"rmw": os.environ.get("RMW_IMPLEMENTATION", ""), "scheduling": sched,
+                        "tf": node.tf_type is not None,
+                        "domain": os.environ.get("ROS_DOMAIN_ID", "0"),
+                        "discovery": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "")}
+    node.send(("ready", ready))
     errors = 0
     first_error = ""
     try:
@@ -326,9 +398,10 @@ def child_main(inp: IO[bytes], out: IO[bytes]) -> int:
                 errors += 1
                 first_error = first_error or f"{call[0]}: {type(exc).__name__}: {exc}"
     finally:
-        node.send(("stats", {"published": dict(node.published), "received": dict(node.received),
-                             "errors": errors, "first_error": first_error,
-                             "matched": node.matched()}))
+        stats: NodeStats = {"published": dict(node.published),
+                            "received": dict(node.received), "errors": errors,
+                            "first_error": first_error, "matched": node.matched()}
+        node.send(("stats", stats))
         node.close()
     return 0
 

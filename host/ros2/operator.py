@@ -26,6 +26,7 @@ import numpy as np
 from host.operators.backends import OperatorContext, Ros2Spec
 from host.operators.base import HandPose, OperatorSample, OperatorSource
 from host.ros2.process import NodeProcess
+from host.ros2.wire import Subscription
 
 __all__ = ["Ros2Operator", "open_ros2"]
 
@@ -54,8 +55,8 @@ class Ros2Operator(OperatorSource):
         return f"ROS 2 poses {self.namespace}/{{{','.join(self.names)}}}/pose"
 
     def _start(self) -> None:
-        subs = [{"kind": "pose", "key": n, "topic": f"{self.namespace}/{n}/pose"}
-                for n in self.names]
+        subs: list[Subscription] = [
+            {"kind": "pose", "key": n, "topic": f"{self.namespace}/{n}/pose"} for n in self.names]
         subs.append({"kind": "pose", "key": "__hand__", "topic": f"{self.namespace}/hand"})
         self.node = NodeProcess({"node": "thimble_operator", "subscribe": subs},
                                 on_frame=self._on_frame, domain_id=self.domain_id)

@@ -18,14 +18,31 @@ import subprocess
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import IO, Any, NotRequired, TypedDict
 
 from host.ros2.env import Ros2Error, node_environment, ros2_python
-from host.ros2.wire import frame, read_frame
+from host.ros2.wire import NodeConfig, NodeReady, NodeStats, frame, read_frame
 
-__all__ = ["NodeProcess"]
+__all__ = ["NodeProcess", "Handover", "NodeClosed"]
 
 log = logging.getLogger(__name__)
+
+
+class Handover(TypedDict):
+    """The hand-over's figures: frames sent and dropped per kind."""
+
+    sent: dict[str, int]
+    dropped: dict[str, int]
+    dropped_total: int
+    node_gone: str | None  #: why the node's input failed, if it did
+    pending_bytes: NotRequired[int]  #: held, not yet in the pipe (while running)
+
+
+class NodeClosed(Handover):
+    """:meth:`NodeProcess.close`'s answer: the hand-over and the node's stats."""
+
+    node: NodeStats
+    exit_code: NotRequired[int | None]  #: the node process's (the first close only)
 
 
 class NodeProcess:
@@ -38,7 +55,7 @@ class NodeProcess:
     constructor returns once the node is up (``ready``), or raises Ros2Error with its reason.
     """
 
-    def __init__(self, config: dict[str, Any], *, on_frame: Callable[[tuple[Any, ...]], None]
+    def __init__(self, config: NodeConfig, *, on_frame: Callable[[tuple[Any, ...]], None]
                  | None = None, domain_id: int | None = None,
                  start_timeout_s: float = 30.0, max_pending_bytes: int = 8 * 1024 * 1024,
                  flush_bytes: int = 64 * 1024, eager: bool = True) -> None:
@@ -48,8 +65,8 @@ class NodeProcess:
         self.flush_bytes = int(flush_bytes)
         self.sent: dict[str, int] = {}
         self.dropped: dict[str, int] = {}
-        self.info: dict[str, Any] = {}
-        self.stats: dict[str, Any] = {}
+        self.info: NodeReady | None = None  #: the node's ready frame
+        self.stats: NodeStats = {}
         self.error: str | None = None
         self.spent_s = 0.0  #: wall time the callers spent in send() and flush() [s]
         self._lock = threading.Lock()
@@ -85,7 +102,7 @@ class NodeProcess:
         return int(self._proc.pid)
 
     # -- the node's frames
-    def _read(self, out: Any) -> None:
+    def _read(self, out: IO[bytes]) -> None:
         while True:
             try:
                 call = read_frame(out)
@@ -101,13 +118,13 @@ class NodeProcess:
                 return
             op = call[0]
             if op == "ready":
-                self.info = dict(call[1])
+                self.info = call[1]
                 self._ready.set()
             elif op == "error":
                 self.error = self.error or str(call[1])
                 self._ready.set()
             elif op == "stats":
-                self.stats = dict(call[1])
+                self.stats = call[1]
             elif op == "matched":
                 self._matched = dict(call[1])
                 self._matched_ev.set()
@@ -126,7 +143,7 @@ class NodeProcess:
         return dict(self._matched or {})
 
     # -- the hand-over
-    def send(self, call: tuple[Any, ...]) -> bool:
+    def send(self, call: tuple[object, ...]) -> bool:
         """Hand one frame over (never waits); False when it was dropped."""
         t0 = time.perf_counter()
         kind = str(call[0])
@@ -168,14 +185,14 @@ class NodeProcess:
                 return
             del self._pending[:n]
 
-    def handover(self) -> dict[str, Any]:
+    def handover(self) -> Handover:
         with self._lock:
             return {"sent": dict(self.sent), "dropped": dict(self.dropped),
                     "dropped_total": sum(self.dropped.values()),
                     "pending_bytes": len(self._pending), "node_gone": self._gone}
 
     # -- the end
-    def close(self, timeout_s: float = 10.0) -> dict[str, Any]:
+    def close(self, timeout_s: float = 10.0) -> NodeClosed:
         """Hand over what is held (up to ``timeout_s``), end the node's input, wait for its
         stats and its exit (killed if it does not exit); returns the hand-over and the
         node's stats. Idempotent."""
@@ -205,7 +222,7 @@ class NodeProcess:
             return {**self.handover_locked(), "node": self.stats,
                     "exit_code": self._proc.returncode}
 
-    def handover_locked(self) -> dict[str, Any]:
+    def handover_locked(self) -> Handover:
         return {"sent": dict(self.sent), "dropped": dict(self.dropped),
                 "dropped_total": sum(self.dropped.values()), "node_gone": self._gone}
 

@@ -19,12 +19,20 @@ import time
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
-from host.ros2.process import NodeProcess
+from host.ros2.process import NodeClosed, NodeProcess
 
 __all__ = ["Ros2Tap", "Ros2Options"]
 
 log = logging.getLogger(__name__)
+
+
+class TapResult(NodeClosed):
+    """:meth:`Ros2Tap.close_tap`'s answer: the node's, and the tap's own cost."""
+
+    tap_s: float  #: wall time the tap took of the recording calls [s]
+    tap_failures: int  #: writes whose forwarding failed
 
 
 class Ros2Options:
@@ -40,7 +48,7 @@ class Ros2Options:
         self.nice = int(nice)  # the node process's niceness above the session's
 
 
-def _arr(x: Any) -> np.ndarray:
+def _arr(x: npt.ArrayLike) -> np.ndarray:
     return np.asarray(x, dtype=float)
 
 
@@ -62,7 +70,7 @@ class Ros2Tap:
                       "sigma": -math.inf}
         self.spent_s = 0.0  #: wall time the tap took of the recording calls [s]
         self.failed = 0
-        self.result: dict[str, Any] | None = None
+        self.result: TapResult | None = None
 
     def _ns(self, t: float) -> int:
         return self.origin_ns + int(round(t * 1e9))
@@ -74,7 +82,7 @@ class Ros2Tap:
         return True
 
     # -- the recorder's interface
-    def write(self, channel: str, t: float, message: Any) -> None:
+    def write(self, channel: str, t: float, message: object) -> None:
         if self._rec is not None:
             self._rec.write(channel, t, message)
         t0 = time.perf_counter()
@@ -105,7 +113,7 @@ class Ros2Tap:
                         None if hand is None else _arr(hand.position),
                         None if hand is None else _arr(hand.quat)))
 
-    def _forward(self, channel: str, t: float, m: Any) -> None:
+    def _forward(self, channel: str, t: float, m: object) -> None:
         if channel == "/operator" and hasattr(m, "fingertip_names"):
             self._operator(t, m)
             return
@@ -150,7 +158,7 @@ class Ros2Tap:
     def counts(self) -> dict[str, int]:
         return {} if self._rec is None else dict(self._rec.counts)
 
-    def close_tap(self) -> dict[str, Any]:
+    def close_tap(self) -> TapResult:
         """Stop the node (idempotent); returns its hand-over figures and stats."""
         if self.result is None:
             self.result = {**self.node.close(), "tap_s": round(self.spent_s, 4),

@@ -6,15 +6,55 @@ from __future__ import annotations
 
 import pickle
 import struct
-from typing import IO, Any
+from typing import IO, Any, NotRequired, TypedDict
 
-__all__ = ["HEADER", "MAX_FRAME", "frame", "read_frame"]
+__all__ = ["HEADER", "MAX_FRAME", "NodeConfig", "NodeReady", "NodeStats", "Subscription", "frame",
+           "read_frame"]
 
 HEADER = struct.Struct("<I")
 MAX_FRAME = 16 * 1024 * 1024  #: a longer frame is refused as corrupt [B]
 
 
-def frame(call: tuple[Any, ...]) -> bytes:
+class Subscription(TypedDict):
+    """One subscription of the node: ``kind`` wrench, grasp or pose (a pose's frames carry
+    ``key``)."""
+
+    kind: str
+    topic: str
+    key: NotRequired[str]
+
+
+class NodeConfig(TypedDict, total=False):
+    """The node's config frame, ``("config", NodeConfig)``: every key has a default."""
+
+    node: str  #: the node's name
+    n_robots: int  #: the team's arms (the joint names), known before the first frame
+    tf_hz: float  #: /tf at most this often
+    nice: int  #: the node's niceness above its parent's
+    subscribe: list[Subscription]
+
+
+class NodeReady(TypedDict):
+    """The node's answer to its config, ``("ready", NodeReady)``."""
+
+    rmw: str  #: RMW_IMPLEMENTATION
+    scheduling: str  #: "inherited" or "nice +n"
+    tf: bool  #: tf2_msgs was there: /tf is published
+    domain: str  #: ROS_DOMAIN_ID
+    discovery: str  #: ROS_AUTOMATIC_DISCOVERY_RANGE
+
+
+class NodeStats(TypedDict, total=False):
+    """The node's last frame, ``("stats", NodeStats)`` (empty until it came)."""
+
+    published: dict[str, int]  #: messages per topic
+    received: dict[str, int]  #: messages per subscription
+    errors: int  #: frames the node could not publish
+    first_error: str
+    matched: dict[str, int]  #: subscribers per published topic
+
+
+def frame(call: tuple[object, ...]) -> bytes:
     """One frame: the length, then the pickled tuple."""
     data = pickle.dumps(call, protocol=pickle.HIGHEST_PROTOCOL)
     return HEADER.pack(len(data)) + data
