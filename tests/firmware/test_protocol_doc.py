@@ -356,3 +356,27 @@ def test_can_group_carries_the_message(name: str) -> None:
             continue
         q = quanta.get(k.replace("pulses_us", "pulse").split("[")[0], 0.0)
         assert math.isclose(v, want[k], abs_tol=q / 2 + 1e-9, rel_tol=1e-6), (msg_kind, k, v)
+
+
+def _prose(name: str) -> str:
+    """The doc's bullet describing the golden vector ``name`` (up to the next bullet)."""
+    m = re.search(rf"^- `{re.escape(name)}`: (.*?)(?=^- `|^\s*$)", doc_text(), re.M | re.S)
+    assert m, f"docs/protocol.md has no bullet for {name}"
+    return " ".join(m.group(1).split()).replace("−", "-")
+
+
+@pytest.mark.parametrize("name", list(EXPECTED))
+def test_the_docs_prose_names_the_values_of_each_vector(name: str) -> None:
+    """``EXPECTED`` is the doc's list of values, written out: every plain number the doc's
+    bullet gives for a field (``key=number``) is the one ``EXPECTED`` holds, so a changed
+    number in the doc's prose fails here as a changed hex fails above."""
+    _, want = EXPECTED[name]
+    said = dict(re.findall(r"\b(\w+)=(0x[0-9A-Fa-f]+|-?[0-9.]+)(?=[,)\s])", _prose(name)))
+    checked = 0
+    for k, text in said.items():
+        if k not in want or isinstance(want[k], tuple | str):
+            continue
+        v = int(text, 16) if text.startswith("0x") else float(text)
+        assert v == pytest.approx(want[k], rel=1e-4, abs=1e-9), (name, k, text, want[k])
+        checked += 1
+    assert checked >= 2, (name, said)
