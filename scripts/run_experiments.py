@@ -4,12 +4,27 @@ simulated LWR team for N = 2, 3, 4, 6, 8, the spread over seeds, and the robustn
 
     .venv/bin/python scripts/run_experiments.py [--robots 2,3,4,6,8] [--seeds 0-9]
         [--seed-robots 2,3,4,6,8] [--no-robustness] [--out docs] [--markdown-only]
+        [--parts matrix,spread,heavy,robustness,two-kg,creep] [--variant TEXT ...]
 
 Every run is cached as JSON under out/experiments_cache/ (keyed by its configuration), so an
 interrupted regeneration resumes, and ``--markdown-only`` rewrites the markdown from the cache
 (runs not in it are listed as not run). Runs are sequential (one core). Exit code 1 when any
 seed-0 run of the matrix failed (drop, lost contact, target missed, goal missed), as
 ``thimble-host experiment ... --check`` does.
+
+A time-limited regeneration runs subsets, one invocation each, in the order it wants them
+cached, then writes the markdown from the cache with ``--markdown-only`` and the defaults.
+Every invocation writes the markdown and the summary figures from what it ran and what the
+cache holds; whatever neither holds is listed as not run:
+
+- ``--parts`` selects what is run: ``matrix`` (seed 0 per N of ``--robots``, with the figures),
+  ``spread`` (``--seeds`` at ``--seed-robots``), ``heavy`` (the heavy objects of (iii)),
+  ``robustness`` (the variants), ``two-kg`` (2 kg at N = 2 over ``--seeds``), ``creep`` (the
+  creep figure's four runs); default all. ``--no-robustness`` drops heavy, robustness, two-kg
+  and creep.
+- ``--variant TEXT`` (repeatable) runs only the robustness variants whose "group: label"
+  contains one of the texts (e.g. ``--variant "joint friction: 0.05 N m, N ="``); the others
+  are taken from the cache.
 """
 
 from __future__ import annotations
@@ -52,6 +67,8 @@ from host.experiments.runner import run_experiment  # noqa: E402
 from sim.team.lwr import ArmParams  # noqa: E402
 
 NAMES = ("i", "ii", "iii")
+#: What a regeneration runs (``--parts``), in the order it runs them.
+PARTS = ("matrix", "spread", "heavy", "robustness", "two-kg", "creep")
 HEAVY_MASSES = {2: (1.0, 2.0, 4.0, 6.0), 4: (2.0, 4.0, 6.0)}  # [kg] per N, (iii)
 CACHE = ROOT / "out" / "experiments_cache"
 #: Figures of the runs before the ground-truth changes (the contact model, the controller
@@ -353,7 +370,7 @@ PARAMS = """## Parameters and where they come from
 | the pads' friction rows | an explicit pair per pad and the object, the pad's friction and condim, `solreffriction` 1 ms (two physics steps, MuJoCo's stability limit) | MuJoCo holds a sticking contact only by a velocity feedback of rate b = 2 / (d_max τ) on the slip, and drops the J̇ q̇ of a moving arm's contact point from it, so that a sticking pad slides at J̇ q̇ / b: 40–55 µm/s while the team moves in (i) at τ = 5 ms, 8 µm/s at 1 ms (see "The creep") |
 | MuJoCo noslip solver | 10 iterations | a second pass over every friction row without the soft constraint's regularisation: a pad inside its friction cone no longer creeps under the object's weight (68 µm/s at rest before, N = 2, 0.5 kg), and a joint's Coulomb friction now holds it at rest (stiction) instead of letting it creep (0.19 mrad/s at 60 % of the friction torque before) |
 | slip bound (judge, part of the drop rule) | 1 mm per pad and run: the path ∫ \\|v_slip\\| dt of the pad over the object at the contact | below the tangential displacement a soft pad takes elastically before it slides as a whole: Mindlin's partial slip of a Hertz contact, δ = 3 μ P / (16 G a) with G = E / 3 ≈ 0.33 MPa: 1.5 mm at 15 N (a = 5.5 mm), 0.6 mm at 3.75 N (K. L. Johnson, *Contact Mechanics*, 1985, Ch. 7); more is gross slip. MuJoCo's friction has no tangential elasticity, so what the judge sees is slip |
-| contact rule (judge) | fewer than two pads ≥ 0.5 N off the table: a failure at once; one pad below 0.5 N while ≥ 2 press: lost contact from 10 ms at a stretch on | one pad cannot hold an object by friction, so no dip below two pads is chatter. A single pad that dips while at least two others press leaves the object held by them; the dips at N = 8 are 1–4 ms at lift-off and at the impact of (iii), the pad's load passing through zero while its neighbours take it, and the object slid at most a few µm over any pad during them (`dip_slip_path_max_m` in the tables) |
+| contact rule (judge) | fewer than two pads ≥ 0.5 N off the table: a failure at once; one pad below 0.5 N while ≥ 2 press: lost contact from 10 ms at a stretch on | one pad cannot hold an object by friction, so no dip below two pads is chatter. A single pad that dips while at least two others press leaves the object held by them; such a dip (1–4 ms at lift-off at N = 8 while this was built) is the pad's load passing through zero while its neighbours take it; the tables give how long the dips last in each run (`pad_contact_chatter_s`) and how far the object slid over a pad during them (`dip_slip_path_max_m`) |
 | procedure: settles, lift-off | settle 3 s after the grasp, after the prelude and after the load freeze (was 1.5 s); the prelude lifts the first 5 mm in 1.5 s and holds 1 s before the rest of the move | the team's slow relaxation after a move (≈ 3 s at N = 2) was still under way when the window started (−115 µm/s in y): the window's mean error measured it (1.5e-5 m/s of the 2.3e-5 goal). The slow first lift lets the pads take a heavy object's weight from the table before it moves sideways: at 2 kg the lift and the y move together dragged its lower edge over the table, and it bounced there with fewer than two pads pressing in 13–21 dips of 1–4 ms |
 | wrist F/T noise (experiments) | white 1.0 N / 0.05 N m per axis, constant bias 1σ 2.0 N / 0.1 N m per arm, seeded | the paper's h^m is the LWR's external-wrench estimate from its joint torques (Sec. IV-A). An assumption: no datasheet figure for that estimate's noise was at hand, so 1 N (and a 2 N bias) is our estimate of its order, deliberately pessimistic; a dedicated wrist F/T sensor would be one to two orders of magnitude better. The (iv) session keeps `SensorNoise()` (0.1 N, 0.05 N bias) |
 | controller gains | D_c = diag(200,200,200,5,5,5), k_c = 500, κ_c = 15, D_r = diag(300,300,300,5,5,5), k_r = 500 | the paper (Sec. IV-A); κ_r = 50 (above), k_ns = 10 are the controller's defaults where the paper is silent |
@@ -400,7 +417,7 @@ motion, could not see either):
 
 The judge reads this slip directly: a pad that slides more than 1 mm over the object in a run
 fails the drop rule (the slip bound in the parameters). Before, every run at N = 2 and 3 did
-(1.06–2.85 mm), after none does. With the object's true velocity in the paper's metrics, the
+(1.06–2.85 mm); {slip_after}. With the object's true velocity in the paper's metrics, the
 creep showed as a mean error: (i) N = 2 z −5.0e-5 m/s (the controller's v_c: −3.6e-6), (i)
 N = 3 y −6.3 … −7.8e-5 m/s, three times the goal (the box's faces meet three pads off their
 normals, and those pads slid 2.8 mm). Noslip also makes the joints' Coulomb friction hold a
@@ -444,6 +461,16 @@ experiments and the teleoperation session use:
 
 NOTES_LARGE_N = """## What limits N = 6 and 8
 
+- **(i) at N = 8 over seeds, and N = 6 seed 3 (this regeneration).** Seed 0 passes (i) at
+  every N, but at N = 8 seeds 1–4 miss the peak goal in z, on v_c and on the object alike:
+  8.3e-3 … 9.9e-3 m/s against 4.4e-3 (the spike in the last second of the motion alone
+  reaches 7.5e-3 … 9.1e-3), seeds 2 and 3 narrowly the peak in y (5.5e-3 against 5.2e-3),
+  and seeds 3 and 4 the mean goals as well (seed 3: mean y 2.7e-4 m/s against 2.3e-5);
+  at N = 6 seed 3 misses the mean y goal (−3.1e-5 m/s on v_c,
+  −3.2e-5 on the object, against 2.3e-5). They are reported as measured (the spread table,
+  the margins); what makes these seeds' sensor noise and biases cost (i) so much at N = 8 was
+  not investigated in this regeneration, and the seed-0 figure of (i) N = 8 is not
+  representative of the other seeds.
 - **(ii): the squeeze per pad.** With 15 N on every pad (the two-arm grasp's squeeze), (ii)
   misses its goals from N = 6 on and the team turns at about half the commanded rate at
   N = 8 (seed 0: mean −2.55e-3 rad/s, peak 0.0348 rad/s); the lag grows with N F. Measured
@@ -455,7 +482,9 @@ NOTES_LARGE_N = """## What limits N = 6 and 8
   peak 0.012, mean −1.7e-3 (missed). So the squeeze on point-contact pads, not the gains, is
   what the turn fights, and the experiments share the two-arm grasp's 30 N among the N pads
   (30/N N each, `ExperimentConfig.squeeze_per_pad`), which keeps the grip's margin on the
-  0.5 kg object (N μ F = 30 N against 4.9 N) and meets the goals at N = 6 and 8. A heavier
+  0.5 kg object (N μ F = 30 N against 4.9 N) and meets (ii)'s goals at N = 6 and 8 with
+  every seed run (at N = 8 with less than the 30 % margin on the object for some seeds: the
+  margins table). A heavier
   object needs more (the 4 kg robustness run sets 15 N per pad; the heavy-object table uses
   the default and shows where it stops).
 - **The object for N ≥ 5 is a cylinder.** Six or eight pads on a circle meet a box's four
@@ -468,19 +497,22 @@ NOTES_LARGE_N = """## What limits N = 6 and 8
   approach, pads still in the air at N ≥ 6 were left unloaded; now a pad that feels contact
   waits (its velocity, and its share of the centroid's, set to zero), and once all touch all
   approach together until the impact force (2 F, the paper's 30 N at N = 2). N = 2 gives the
-  same figures as before. At N = 8 the pads still bounce at the impact: for 45 ms after it one
-  pad carries less than 0.5 N while the object, squeezed 0.6 mm off its table by the
-  impacts, is off its support. The pads' contact of (iii) is therefore judged on the hold
-  after the impact window (0.2 s after the latch, the interval the paper's goal judges as the
-  impact); the bounce is reported apart, as `pad_contact_lost_impact_s` (0.045 s at N = 8,
-  seed 0), and is not a failure.
+  same figures as before. At N = 8 the pads can still bounce at the impact: one pad then
+  carries less than 0.5 N for some milliseconds after it while the object, squeezed off its
+  table by the impacts, is off its support. The pads' contact of (iii) is therefore judged on
+  the hold after the impact window (0.2 s after the latch, the interval the paper's goal
+  judges as the impact); the bounce is reported apart, as `pad_contact_lost_impact_s` (its
+  row in the (iii) table), and is not a failure.
 - **Joint friction of 0.05 N m (ten times the default).** Read from the measured joint velocity
   alone, the compensation did nothing for a joint held at rest by its dry friction; led by the
   reference it left (i) N = 2 and 4 (mean y) and (ii) N = 4 (peak 0.025 rad/s) missing, and the
   part of the friction the model does not know was what stopped them (with the model exact,
   (ii) N = 4 peaked at 0.0036). With the integral action, the gate and the online
-  identification (above) all four meet their goals, on v_c and on the object (robustness
-  table).
+  identification (above) all four meet their goals, on v_c and on the object (the robustness
+  table gives each run's worst ratio to its bound; in this regeneration (ii) N = 4 comes
+  closest, 0.72 on the object's peak ω, inside the goal but short of the 30 % margin).
+  Without the compensation (the robustness table's row) (ii) N = 2 misses its goals: the peak
+  ω on v_c, the mean and the peak on the object.
 - **Heavy objects at N = 2.** Two point contacts hold the object about the line through
   them only by their torsional friction (3e-3 m × 15 N ≈ 0.045 N m per pad) and the pads'
   orientations only by κ_r: at 2 kg the lift-off pitched the pads against each other and the
@@ -581,7 +613,7 @@ def _spread_tables(spread: dict) -> list[str]:
             seeds = sorted(r["seed"] for r in vals)
             for key, idx in SPREAD[name]:
                 x = np.array([_metric(r, key, idx) for r in vals])
-                g = GOALS[name].get(key)
+                g = GOALS[name].get(key, OBJECT_GOALS[name].get(key))
                 if isinstance(g, list):
                     g = g[idx]
                 if key == "target_error_m":
@@ -599,7 +631,8 @@ def _robustness_tables(rob: list) -> list[str]:
     L = ["## Robustness ranges\n",
          "Each variant changes one thing against the defaults (seed 0) and runs (i), (ii), "
          "(iii). The figure shows, per run, the worst ratio of a window goal's metric (and the "
-         "target error) to its bound: at most 1 means every goal met.\n",
+         "target error) to its bound, on v_c and on the object's truth: at most 1 means "
+         f"every goal met, at most {1 - MARGIN:.2f} with the {100 * MARGIN:.0f} % margin.\n",
          "| variant | (i) | (ii) | (iii) |", "|---|---|---|---|"]
     for group, lab, _n, res in rob:
         cells = []
@@ -608,7 +641,10 @@ def _robustness_tables(rob: list) -> list[str]:
             if r is None:
                 cells.append("not run")
             elif r["ok"]:
-                cells.append(f"ok (worst {_worst_ratio(name, r):.2f})")
+                w = _worst_ratio(name, r)
+                cells.append(f"ok (worst {w:.2f}" + (
+                    f", **short** of the {100 * MARGIN:.0f} % margin)" if w > 1 - MARGIN
+                    else ")"))
             else:
                 cells.append("**FAILED**: " + "; ".join(r["failures"]))
         L.append(f"| {group}: {lab} | " + " | ".join(cells) + " |")
@@ -623,10 +659,12 @@ def _heavy_table(heavy: dict) -> list[str]:
          "The drop verdict uses "
          "MuJoCo's contact forces taken after each constraint solve; it must be monotone in "
          "the mass.\n",
-         "| N | mass [kg] | dropped | slip max [m] | smallest pad force held [N] | "
-         "target error [m] | failures |", "|---|---|---|---|---|---|---|"]
+         "| N | mass [kg] | dropped | slip path max [m] (≤ 0.001) | object vs the grasp frame, "
+         "max [m] | smallest pad force held [N] | target error [m] | failures |",
+         "|---|---|---|---|---|---|---|---|"]
     for (n, m), r in sorted(heavy.items()):
         L.append(f"| {n} | {m:g} | {_fmt(r['object_dropped'])} | "
+                 f"{_fmt(r.get('slip_path_max_m'))} | "
                  f"{_fmt(r['max_object_slip_m'])} | {_fmt(r.get('pad_force_min_held'))} | "
                  f"{_fmt(r['target_error_m'])} | {'; '.join(r['failures']) or '—'} |")
     for n in sorted({k[0] for k in heavy}):
@@ -655,7 +693,8 @@ def _margin_tables(spread: dict) -> list[str]:
     the seeds run, per N; ≤ 1 − MARGIN keeps the margin asked for."""
     lim = 1.0 - MARGIN
     L = ["## Margins on the paper's goals, on v_c and on the object's true motion\n",
-         f"The worst |metric| / bound over the seeds run (0–4) for every goal, on the "
+         f"The worst |metric| / bound over the seeds run (per N: "
+         f"{_seed_counts(spread)}) for every goal, on the "
          f"controller's v_c and on the object's true velocity (the simulator's, evaluation "
          f"only). The runs are to keep a margin of {100 * MARGIN:.0f} %: a ratio above "
          f"{lim:.2f} is marked **short**, above 1 **missed**.\n"]
@@ -680,6 +719,116 @@ def _margin_tables(spread: dict) -> list[str]:
     return L
 
 
+def _seed_counts(spread: dict) -> str:
+    """"N = 2: seeds 0–4, N = 3: seed 0, …" over the experiments' spread."""
+    by_n: dict[int, set[int]] = {}
+    for d in spread.values():
+        for n, vals in d.items():
+            by_n.setdefault(n, set()).update(r["seed"] for r in vals)
+    return ", ".join(f"N = {n}: " + (f"seed {min(s)}" if len(s) == 1 else
+                                     f"seeds {min(s)}–{max(s)}" if len(s) == max(s) - min(s) + 1
+                                     else "seeds " + ", ".join(map(str, sorted(s))))
+                     for n, s in sorted(by_n.items()))
+
+
+def _group_seeds(labels: list[str]) -> list[str]:
+    """["x seed 1", "x seed 2", "y, (i)", "y, (ii)"] → ["x seeds 1, 2", "y: (i), (ii)"] (in
+    the order of first appearance)."""
+    out: dict[tuple[str, str], list[str]] = {}
+    for lab in labels:
+        head, sep, tail = lab.rpartition(" seed ")
+        if sep and tail.isdigit():
+            out.setdefault((head, " seed"), []).append(tail)
+            continue
+        head, sep, tail = lab.rpartition(", (")
+        if sep:
+            out.setdefault((head, ":"), []).append("(" + tail)
+        else:
+            out.setdefault((lab, ""), [])
+    return [h + (f"{w}{'s' if w == ' seed' and len(s) > 1 else ''} " + ", ".join(s) if s else "")
+            for (h, w), s in out.items()]
+
+
+#: Quoted when ``BEFORE`` is missing: the figures an outside audit measured on the controller
+#: before these changes (not re-measured here; that code is gone).
+BEFORE_AUDIT = """## Before these changes (outside audit)
+
+`docs/figures/before.json`, which would put the same runs before the changes (the contact
+model, the controller additions, the procedure) side by side with today's, is not in the
+repository, so there is no run-by-run comparison here. What an outside audit measured on the
+controller before these changes, quoted as it reported it (not re-measured in this
+regeneration), against which the tables above are to be read:
+
+| run | before the changes (outside audit) | this regeneration |
+|---|---|---|
+| (i) N = 2, the object's true motion | mean z error −5.0e-5 m/s (the controller's v_c showed −3.6e-6) | {i2} |
+| (ii), the mean ω_z error | −3.7e-4 … −7.7e-4 rad/s, 63–96 % of the paper's bounds; 92 % at 2 kg | {ii} |
+| (ii) N = 8, lift-off | ω error 0.033 rad/s | {ii8} |
+| 2 kg, (i) N = 2 | 13–18 dips below two pads (22–34 ms), the object slipping 76–110 µm over a pad per dip | {kg_i} |
+| joint friction 0.05 N m | (i) N = 2 failed (mean y error −6.9e-5 m/s), (ii) N = 4 failed (peak 0.025 rad/s) | {jf} |
+| 2 kg, (ii) N = 2 | target missed (error 0.052 rad) | {kg_ii} |
+"""  # noqa: E501 - one markdown table row per line
+
+
+def _audit_today(spread: dict, rob: list, two_kg: dict) -> dict[str, str]:
+    """This regeneration's figures for the rows of ``BEFORE_AUDIT`` ("not run" where absent)."""
+    nr = "not run"
+
+    def rng(xs: list[float], scale: float = 1.0, fmt: str = "{:.1e}") -> str:
+        lo, hi = fmt.format(min(xs) * scale), fmt.format(max(xs) * scale)
+        return lo if lo == hi else f"{lo} … {hi}"
+
+    out = {}
+    r = next((r for r in spread.get("i", {}).get(2, []) if r["seed"] == 0), None)
+    out["i2"] = nr if r is None else (
+        f"seed 0: mean z error {r['object_velocity_error_mean'][2]:.1e} m/s (v_c "
+        f"{r['velocity_error_mean'][2]:.1e}); {_verdict(r)}")
+    ii = [r for v in spread.get("ii", {}).values() for r in v]
+    kg_ii = [r for (name, _s), r in two_kg.items() if name == "ii"]
+    if ii:
+        b = GOALS["ii"]["angular_velocity_error_mean"]
+        om = [r["object_angular_velocity_error_mean"] for r in ii]
+        vc = [r["angular_velocity_error_mean"] for r in ii]
+        out["ii"] = (f"{len(ii)} runs at 0.5 kg: object {rng(om)} rad/s "
+                     f"({rng([abs(x) / b for x in om], 100, '{:.0f}')} % of the bound), v_c "
+                     f"{rng(vc)} ({rng([abs(x) / b for x in vc], 100, '{:.0f}')} %)")
+        if kg_ii:
+            out["ii"] += ("; 2 kg, N = 2: object " + rng(
+                [abs(r["object_angular_velocity_error_mean"]) / b for r in kg_ii], 100,
+                "{:.0f}") + " %")
+    else:
+        out["ii"] = nr
+    r = next((r for r in spread.get("ii", {}).get(8, []) if r["seed"] == 0), None)
+    out["ii8"] = nr if r is None else (
+        f"seed 0, whole-run peak (the lift-off included): object "
+        f"{r['object_angular_velocity_error_peak_whole_run']:.2g} rad/s, v_c "
+        f"{r['angular_velocity_error_peak_whole_run']:.2g}")
+    kg_i = [r for (name, _s), r in two_kg.items() if name == "i"]
+    out["kg_i"] = nr if not kg_i else (
+        f"{len(kg_i)} seeds: {rng([r['pads_below_two_dips'] for r in kg_i], fmt='{:.0f}')} dips "
+        f"below two pads (longest {1e3 * max(r['pads_below_two_longest_s'] for r in kg_i):.0f}"
+        f" ms), slip in a dip at most "
+        f"{1e6 * max(r['dip_slip_path_max_m'] for r in kg_i):.0f} µm; "
+        f"{sum(r['ok'] for r in kg_i)} of {len(kg_i)} passed")
+    jf = {(lab, name): res.get(name) for _g, lab, _n, res in rob for name in NAMES}
+    parts_jf = []
+    for lab, name, key, idx, what in (("0.05 N m, N = 2", "i", "object_velocity_error_mean", 1,
+                                       "object mean y error"),
+                                      ("0.05 N m, N = 4", "ii",
+                                       "object_angular_velocity_error_peak", None,
+                                       "object peak")):
+        r = jf.get((lab, name))
+        parts_jf.append(f"({name}) N = {lab[-1]}: " + (nr if r is None else (
+            f"{'passed' if r['ok'] else 'failed'} ({what} {_metric(r, key, idx):.2g}; "
+            f"v_c {_metric(r, key.removeprefix('object_'), idx):.2g})")))
+    out["jf"] = ", ".join(parts_jf)
+    out["kg_ii"] = nr if not kg_ii else (
+        f"{len(kg_ii)} seeds: target error "
+        f"{rng([r['target_error_rad'] for r in kg_ii], fmt='{:.3f}')} rad; "
+        f"{sum(r['ok'] for r in kg_ii)} of {len(kg_ii)} passed")
+    return out
+
+
 def _load_before() -> dict:
     return json.loads(BEFORE.read_text())["runs"] if BEFORE.exists() else {}
 
@@ -688,7 +837,7 @@ def _before_after_tables(spread: dict, rob: list, two_kg: dict) -> list[str]:
     """Today's runs against the same runs before the changes (``BEFORE``)."""
     before = _load_before()
     if not before:
-        return []
+        return [BEFORE_AUDIT.format(**_audit_today(spread, rob, two_kg))]
     L = ["## Before and after\n",
          "The same runs before the changes of this section's parameters (the contact model, "
          "the controller additions, the procedure), judged by today's judge (the ground-truth "
@@ -745,7 +894,8 @@ def _two_kg_table(two_kg: dict) -> list[str]:
     if not two_kg:
         return []
     L = ["## A 2 kg object at N = 2: the two-pad rule and the slip\n",
-         f"(i) and (ii), seeds 0–4, judged with no grace time below two pads and the slip "
+         f"(i) and (ii), seeds {', '.join(str(s) for s in sorted({k[1] for k in two_kg}))}, "
+         f"judged with no grace time below two pads and the slip "
          f"criterion (no pad may slide more than {1e3 * SLIP_MAX_M:g} mm over the object).\n",
          "| experiment | seed | below two pads [s] | dips | slip path max [m] | slip in a "
          "dip, max [m] | target [m, rad] | verdict |", "|---|---|---|---|---|---|---|---|"]
@@ -758,7 +908,7 @@ def _two_kg_table(two_kg: dict) -> list[str]:
     return L
 
 
-def creep_series(cfg: ExperimentConfig) -> dict:
+def creep_series(cfg: ExperimentConfig, cached_only: bool = False) -> dict | None:
     """The grasp's slip over time of one run (cached): t [s], the path the worst pad slid
     over the object ∫ |v_slip| dt [m], and the object's vertical position against the
     cooperative set point's, ∫ (v_obj,z − v_c,z^d) dt [m], from the grasp on."""
@@ -767,6 +917,8 @@ def creep_series(cfg: ExperimentConfig) -> dict:
     if path.exists():
         with np.load(path) as d:
             return {k: d[k] for k in d.files}
+    if cached_only:
+        return None
     s = run_experiment(cfg)["_series"]
     held = s["held"].astype(bool)
     dt = 1e-3
@@ -777,19 +929,28 @@ def creep_series(cfg: ExperimentConfig) -> dict:
     return out
 
 
-def figure_creep(path: Path) -> Path:
+def creep_configs() -> list[tuple[float, str, str, str, ExperimentConfig]]:
+    """The creep figure's runs: (mass, line style, label, colour, configuration)."""
+    return [(mass, ls, label, color,
+             replace(ExperimentConfig(name="i", n_robots=2, seed=0, object_mass=mass),
+                     scene_options=opts))
+            for mass, ls in ((0.5, "-"), (2.0, "--"))
+            for label, opts, color in (("before: soft friction rows, no noslip", OLD_CONTACT,
+                                        "C3"),
+                                       ("after: friction rows τ = 1 ms, noslip", (), "C0"))]
+
+
+def figure_creep(path: Path, cached_only: bool = False) -> Path | None:
     """The creep: (i), N = 2, seed 0, 0.5 kg and 2 kg, the contact model before and after
-    (today's controller and procedure on both)."""
+    (today's controller and procedure on both). With ``cached_only`` None (and no figure)
+    unless all four series are cached."""
+    series = [creep_series(c[-1], cached_only) for c in creep_configs()]
+    if any(d is None for d in series):
+        return None
     fig, ax = plt.subplots(1, 2, figsize=(12, 3.8))
-    for mass, ls in ((0.5, "-"), (2.0, "--")):
-        for label, opts, color in (("before: soft friction rows, no noslip", OLD_CONTACT, "C3"),
-                                   ("after: friction rows τ = 1 ms, noslip", (), "C0")):
-            cfg = replace(ExperimentConfig(name="i", n_robots=2, seed=0, object_mass=mass),
-                          scene_options=opts)
-            d = creep_series(cfg)
-            ax[0].plot(d["t"], 1e3 * d["slip_path"], ls, color=color,
-                       label=f"{label}, {mass:g} kg")
-            ax[1].plot(d["t"], 1e3 * d["obj_z"], ls, color=color, label=f"{label}, {mass:g} kg")
+    for (mass, ls, label, color, _cfg), d in zip(creep_configs(), series, strict=True):
+        ax[0].plot(d["t"], 1e3 * d["slip_path"], ls, color=color, label=f"{label}, {mass:g} kg")
+        ax[1].plot(d["t"], 1e3 * d["obj_z"], ls, color=color, label=f"{label}, {mass:g} kg")
     ax[0].axhline(1e3 * SLIP_MAX_M, color="k", lw=0.8, ls=":", label="slip bound")
     ax[0].set_ylabel("path the worst pad slid over the object [mm]")
     ax[1].set_ylabel("object z vs the set point's, since the grasp [mm]")
@@ -806,7 +967,8 @@ def figure_creep(path: Path) -> Path:
 
 
 def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
-                   rob: list, heavy: dict | None = None, two_kg: dict | None = None) -> Path:
+                   rob: list, heavy: dict | None = None, two_kg: dict | None = None,
+                   not_run: list[str] | None = None) -> Path:
     L: list[str] = []
     L.append("# The paper's experiments (i)–(iii), reproduced in simulation\n")
     L.append("Generated by `.venv/bin/python scripts/run_experiments.py` (`make experiments`). "
@@ -863,7 +1025,7 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
         f"moment, with no grace time (`pads_below_two_s`; one pad cannot hold an object by "
         f"friction); a single pad below {PAD_MIN_FORCE} N while at least two others press "
         f"for ≥ {1000 * PAD_LOSS_MIN_S:.0f} ms at a stretch (shorter dips are contact chatter "
-        f"at a change of load, 1–4 ms at lift-off at N = 8, reported as "
+        f"at a change of load, as at lift-off for large N, reported as "
         f"`pad_contact_chatter_s` with the slip during every dip, `dip_slip_path_max_m`; for "
         f"(iii) after the impact window: the bounce at the impact is reported as "
         f"`pad_contact_lost_impact_s`); the target (the "
@@ -882,6 +1044,7 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
     bad = [(k, r) for k, r in sorted(results.items(), key=lambda x: (x[0][1], x[0][0]))
            if not r["ok"]]
     L.append("## Failed runs (seed 0)\n")
+    all_run = all((name, n) in results for n in robots for name in NAMES)
     if bad:
         L.append("Every seed-0 run that did not pass, with what failed (as measured; nothing "
                  "was tuned away):\n")
@@ -889,17 +1052,46 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
             L.append(f"- ({name}), N = {n}: " + "; ".join(r["failures"]))
         L.append("")
     else:
-        L.append("None: every seed-0 run of the matrix passed every check.\n")
-    missing = [f"({name}) N = {n}" for n in robots for name in NAMES
-               if (name, n) not in results]
+        L.append("None: every seed-0 run of the matrix passed every check.\n" if all_run
+                 else "None of the seed-0 runs made failed a check.\n")
+    others = ([f"spread: ({name}) N = {n} seed {r['seed']}" for name, d in spread.items()
+               for n, v in sorted(d.items()) for r in v if not r["ok"] and r["seed"] != 0]
+              + [f"robustness: {g}: {lab}, ({name})" for g, lab, _n, res in rob
+                 for name, r in res.items() if not r["ok"]]
+              + [f"2 kg: ({name}) N = 2 seed {s_}" for (name, s_), r in sorted(
+                  (two_kg or {}).items()) if not r["ok"]]
+              + [f"heavy objects: (iii) N = {n} {m:g} kg" for (n, m), r in sorted(
+                  (heavy or {}).items()) if not r["ok"]])
+    made = (sum(len(v) for d in spread.values() for v in d.values())
+            + sum(len(res) for *_x, res in rob) + len(two_kg or {}) + len(heavy or {}))
+    L.append("Outside the seed-0 matrix, " + (
+        f"{len(others)} run(s) failed (their tables give what failed): "
+        + "; ".join(others) + "." if others else
+        f"none of the runs made failed ({made} with the seeds, the robustness, the 2 kg and "
+        "the heavy-object runs).") + "\n")
+    missing = not_run if not_run is not None else [
+        f"({name}) N = {n} seed 0" for n in robots for name in NAMES
+        if (name, n) not in results]
     if missing:
-        L.append("Not run in this regeneration: " + ", ".join(missing) + ".\n")
-    L.append("Wall times are those of a machine shared with other work (2 cores, load ≈ 4–8 "
+        L.append("Not run in this regeneration (absent from the tables, figures and counts "
+                 "below; nothing was estimated in their place):\n")
+        L.extend(f"- {m}" for m in _group_seeds(missing))
+        L.append("")
+    L.append("Wall times are those of a machine shared with other work (2 cores, load ≈ 1–8 "
              "while these ran): several times longer than on an idle core.\n")
     L.extend(_tables(results, robots))
     L.extend(_margin_tables(spread))
     L.extend(_before_after_tables(spread, rob, two_kg or {}))
-    L.append(NOTES_CREEP)
+    default_runs = {(r["experiment"], r["n_robots"], r["seed"]): r for r in list(
+        results.values()) + [r for d in spread.values() for v in d.values() for r in v]}
+    slips = [r["slip_path_max_m"] for r in default_runs.values()
+             if r.get("slip_path_max_m") is not None]
+    over = sum(x > SLIP_MAX_M for x in slips)
+    L.append(NOTES_CREEP.format(slip_after=(
+        "of this regeneration's runs at the default 0.5 kg (the matrix and the seeds) "
+        + (f"{over} of {len(slips)} did" if over else f"none of {len(slips)} does")
+        + f" (the largest path: {1e3 * max(slips):.2f} mm)") if slips else
+        "this regeneration has no run at the default mass to compare"))
     L.extend(_spread_tables(spread))
     L.extend(_robustness_tables(rob))
     L.extend(_two_kg_table(two_kg or {}))
@@ -909,7 +1101,8 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
     L.append(NOTES_LARGE_N)
     L.append("## Where we differ from the paper\n")
     L.append(
-        "- Our window spikes are smaller than the paper's: on the real robots the object's "
+        "- Our window spikes are smaller than the paper's at seed 0 (not so for (i) at N = 8 "
+        "with seeds 1–4, see \"What limits N = 6 and 8\"): on the real robots the object's "
         "dynamics and the joint-torque based wrench estimate act on the impedance; here the "
         "pads are nearly rigid and the controller's model is MuJoCo's own. The whole-run "
         "figures include the lift-off, where the object's weight is taken on; that interval "
@@ -948,22 +1141,42 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "docs")
     ap.add_argument("--markdown-only", action="store_true",
                     help="no runs: rewrite experiments.md and the summary figures from the cache")
+    ap.add_argument("--parts", default=",".join(PARTS),
+                    help="what to run, of " + ",".join(PARTS) + " (default all)")
+    ap.add_argument("--variant", action="append", default=[],
+                    help="run only the robustness variants whose 'group: label' contains "
+                         "this text (repeatable; default all)")
     args = ap.parse_args(argv)
+    run = {x.strip() for x in args.parts.split(",") if x.strip()}
+    if unknown := run - set(PARTS):
+        ap.error(f"--parts: unknown {sorted(unknown)}; allowed {','.join(PARTS)}")
+    # shown in the markdown (from the cache when not run now; absent from it: not run)
+    parts = set(PARTS) - ({"heavy", "robustness", "two-kg", "creep"}
+                          if args.no_robustness else set())
+    run = set() if args.markdown_only else run & parts
+    wanted = [w for w in args.variant if w]
     robots = [int(x) for x in args.robots.split(",")]
     seed_robots = [int(x) for x in args.seed_robots.split(",")] if args.seed_robots else []
     seeds = _seeds(args.seeds)
     figs = args.out / "figures"
     figs.mkdir(parents=True, exist_ok=True)
 
-    def get(cfg: ExperimentConfig, with_fig: bool = False) -> dict | None:
-        if args.markdown_only:
-            return cached(cfg)
+    not_run: list[str] = []  # what the markdown lists as not run (absent from the cache)
+
+    def get(cfg: ExperimentConfig, part: str, label: str,
+            with_fig: bool = False) -> dict | None:
+        if part not in run:
+            r = cached(cfg)
+            if r is None and label not in not_run:
+                not_run.append(label)
+            return r
         return run_cached(cfg, figs if with_fig else None)
 
     results: dict = {}
     for n in robots:  # the matrix first: seed 0, figures
         for name in NAMES:
-            r = get(ExperimentConfig(name=name, n_robots=n, seed=0), with_fig=True)
+            r = get(ExperimentConfig(name=name, n_robots=n, seed=0), "matrix",
+                    f"({name}) N = {n} seed 0", with_fig=True)
             if r is not None:
                 results[(name, n)] = r
     spread: dict = {}
@@ -972,7 +1185,10 @@ def main(argv: list[str] | None = None) -> int:
         for name in NAMES:
             vals = []
             for s in seeds:
-                r = get(ExperimentConfig(name=name, n_robots=n, seed=s))
+                r = get(ExperimentConfig(name=name, n_robots=n, seed=s),
+                        "matrix" if s == 0 and n in robots else "spread",
+                        f"({name}) N = {n} seed 0" if s == 0 and n in robots
+                        else f"spread: ({name}) N = {n} seed {s}")
                 if r is not None:
                     vals.append(r)
             if vals:
@@ -982,35 +1198,42 @@ def main(argv: list[str] | None = None) -> int:
     # heavy-object sweep, the spread at the smallest N, the robustness ranges, then the
     # spread at the other N
     heavy: dict = {}
-    if not args.no_robustness:  # heavy objects in (iii): the drop verdict must be monotone
+    if "heavy" in parts:  # heavy objects in (iii): the drop verdict must be monotone
         for n, masses in HEAVY_MASSES.items():
             for m in masses:
-                r = get(ExperimentConfig(name="iii", n_robots=n, seed=0, object_mass=m))
+                r = get(ExperimentConfig(name="iii", n_robots=n, seed=0, object_mass=m),
+                        "heavy", f"heavy objects: (iii) N = {n} {m:g} kg")
                 if r is not None:
                     heavy[(n, m)] = r
     if seed_robots:
         seeds_for(seed_robots[0])
     rob: list = []
-    if not args.no_robustness:
+    if "robustness" in parts:
         variants = sorted(robustness_variants(), key=lambda v: v[2])  # N = 2 variants first
         for group, lab, n, over in variants:
+            kept = not wanted or any(w in f"{group}: {lab}" for w in wanted)
             res = {}
             for name in NAMES:
                 cfg = replace(ExperimentConfig(name=name, n_robots=n, seed=0), **over)
-                r = get(cfg)
+                r = get(cfg, "robustness" if kept else "-",
+                        f"robustness: {group}: {lab}, ({name})")
                 if r is not None:
                     res[name] = r
             rob.append((group, lab, n, res))
         figure_robustness(rob, figs / "robustness.png")
     two_kg: dict = {}
-    if not args.no_robustness:  # the two-pad rule and the slip at 2 kg, N = 2, five seeds
+    if "two-kg" in parts:  # the two-pad rule and the slip at 2 kg, N = 2, five seeds
         for name in ("i", "ii"):
             for s_ in seeds:
-                r = get(ExperimentConfig(name=name, n_robots=2, seed=s_, object_mass=2.0))
+                r = get(ExperimentConfig(name=name, n_robots=2, seed=s_, object_mass=2.0),
+                        "two-kg", f"2 kg: ({name}) N = 2 seed {s_}")
                 if r is not None:
                     two_kg[(name, s_)] = r
-        if not args.markdown_only:
-            figure_creep(figs / "creep.png")
+    if "creep" in parts:
+        if figure_creep(figs / "creep.png", cached_only="creep" not in run) is None:
+            not_run.append("the creep figure's runs ((i) N = 2, 0.5 and 2 kg, the contact "
+                           "model before and after)")
+    if "robustness" in parts:
         (figs / "robustness.json").write_text(json.dumps(
             [{"group": g, "variant": lab, "n_robots": n,
               **{k: {"ok": r["ok"], "failures": r["failures"]} for k, r in res.items()}}
@@ -1023,7 +1246,7 @@ def main(argv: list[str] | None = None) -> int:
             {name: {str(n): [{"seed": r["seed"], "ok": r["ok"],
                               **{k: r.get(k) for k, _ in SPREAD[name]}} for r in vals]
                     for n, vals in d.items()} for name, d in spread.items()}, indent=2) + "\n")
-    path = write_markdown(args.out, results, robots, spread, rob, heavy, two_kg)
+    path = write_markdown(args.out, results, robots, spread, rob, heavy, two_kg, not_run)
     print(f"wrote {path} and {figs}/", file=sys.stderr)
     bad = [(k, r["failures"]) for k, r in results.items() if not r["ok"]]
     for (name, n), f in bad:
