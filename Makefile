@@ -18,6 +18,7 @@ APT_PINNED := sh scripts/apt_pinned.sh
 # hil_tests/test_deploy_ssh.py: an sshd on 127.0.0.1 that the test starts itself
 SSHD_VERSION ?= 1:9.2p1-2+deb12u10
 # tests/test_live_view.py: headless Chromium and Tesseract OCR read the live view's page
+# (Chromium pulls in systemd: pinned in that install too, so the systemd pin always holds)
 CHROMIUM_VERSION ?= 156.0.8078.159-1~deb12u1
 TESSERACT_VERSION ?= 5.3.0-2
 TESSERACT_ENG_VERSION ?= 1:4.1.0-2
@@ -62,7 +63,8 @@ soak: $(STAMP)
 browser:
 	@if [ -x /usr/bin/chromium ] && [ -x /usr/bin/tesseract ]; then exit 0; fi; \
 	$(APT_PINNED) chromium/tesseract tests/test_live_view.py chromium=$(CHROMIUM_VERSION) \
-	  tesseract-ocr=$(TESSERACT_VERSION) tesseract-ocr-eng=$(TESSERACT_ENG_VERSION)
+	  tesseract-ocr=$(TESSERACT_VERSION) tesseract-ocr-eng=$(TESSERACT_ENG_VERSION) \
+	  systemd=$(SYSTEMD_VERSION)
 
 systemd-analyze:
 	@if command -v systemd-analyze >/dev/null; then exit 0; fi; \

@@ -35,6 +35,8 @@ for that (``close_timeout_s``) and kills the child if it does not finish.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import logging
 import os
@@ -72,6 +74,8 @@ __all__ = ["RecorderProcess"]
 log = logging.getLogger(__name__)
 
 _FRAME = struct.Struct("<I")  # little-endian payload length [B]
+F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", 1031)  # Linux
+PIPE_BYTES = 1 << 20  #: the hand-over pipe's size (Linux allows 1 MiB unprivileged) [B]
 
 
 def _frame(call: tuple[object, ...]) -> bytes:
@@ -99,7 +103,10 @@ class RecorderProcess(RecorderBase):
         self.close_timeout_s = float(close_timeout_s)
         self.max_pending_bytes = int(max_pending_bytes)
         self.flush_bytes = int(flush_bytes)
-        self.flush_s = 0.005  # a call this long after the last hand-over hands over too [s]
+        # a call this long after the last hand-over hands over too [s]; the session calls
+        # flush() every operator period (10 ms), so its writes only enqueue (each os.write
+        # wakes the child: 100 a second, not one per message)
+        self.flush_s = 0.02
         self._last_drain = time.monotonic()
         self._lock = threading.Lock()
         self._counts: dict[str, int] = {}
@@ -133,6 +140,8 @@ class RecorderProcess(RecorderBase):
                                  "process did not start")
         self._fd = self._in.fileno()
         os.set_blocking(self._fd, False)  # from here on the caller never waits for the child
+        with contextlib.suppress(OSError):  # a larger pipe: fewer partial hand-overs
+            fcntl.fcntl(self._fd, F_SETPIPE_SZ, PIPE_BYTES)
 
     # -- the hand-over
     def _enqueue(self, call: tuple[object, ...], channel: str) -> bool:

@@ -394,10 +394,12 @@ class Recorder(RecorderBase):
                  sum(self._counts.values()), len(self._counts))
 
     def __del__(self) -> None:  # last resort: never leave a file without its footer
+        if getattr(self, "_writer", None) is None:
+            return  # closed, or the constructor failed before there was a file
         try:
             self.close()
         except Exception as exc:  # noqa: BLE001 - nothing more to do at interpreter exit
-            log.debug("recording %s: close at exit failed: %s", self.path, exc)
+            log.debug("recording %s: close at exit failed: %s", getattr(self, "path", "?"), exc)
 
 
 # ---------------------------------------------------------------- reading
