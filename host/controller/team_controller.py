@@ -146,6 +146,10 @@ class Gains:
     integral_k_i: tuple[float, ...] = (1000.0, 1000.0, 1000.0, 10.0, 10.0, 10.0)
     integral_limit: tuple[float, ...] = (5.0, 5.0, 5.0, 0.5, 0.5, 0.5)
     integral_band: tuple[float, float] = (0.005, 0.05)
+    # the share ρ of the Routh bound D_j k_j / λ_max(M_c) that the integral gain keeps: K_I
+    # is scheduled down to ρ D k / λ_max every step where the team's inertia asks (in the
+    # experiments' held poses at every N in translation; host.controller.integral, "Stability")
+    integral_routh_share: float = 0.3
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "D_c", _vec(self.D_c, 6, "Gains.D_c"))
@@ -161,6 +165,9 @@ class Gains:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                     or v < 0:
                 raise GainError(f"Gains.{name}", v, "a finite number >= 0")
+        r = self.integral_routh_share
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 < r <= 1:
+            raise GainError("Gains.integral_routh_share", r, "a number in (0, 1]")
         if self.inertia_damping > 1e-2:
             raise GainError("Gains.inertia_damping", self.inertia_damping, "in [0, 1e-2]")
         if self.centroid_weights not in ("uniform", "inertia"):
@@ -390,6 +397,9 @@ class TeamController:
         #: integral action on the cooperative pose error (host.controller.integral); None: off
         integral = CooperativeIntegral(g.integral_k_i, g.integral_limit, g.integral_band)
         self.integral = integral if integral.active else None
+        #: ρ D_j k_j per axis: the integral gain's ceiling is this over λ_max of M_c's block
+        self._ki_num = g.integral_routh_share * np.asarray(g.D_c) * np.array(
+            [g.k_c] * 3 + [g.kappa_c] * 3)
         self._damp = g.inertia_damping * _I6
         # gains of all subtasks (row 0 cooperative, rows 1.. pairs) as [−D | −K]   (N, 12)
         self._nDK = -np.array([list(g.D_c) + [g.k_c] * 3 + [g.kappa_c] * 3]
@@ -581,6 +591,10 @@ class TeamController:
         sub = self._subtask_state(obs, dyn)
         d, dq_r = self._laws(ref, sub)
         if self.integral is not None:  # h_c^I from the integral so far, then this error in
+            # the gain within ρ of the Routh bound of the current inertia (integral.py)
+            lam = (np.linalg.eigvalsh(sub.Mc[:3, :3])[-1],
+                   np.linalg.eigvalsh(sub.Mc[3:, 3:])[-1])
+            self.integral.schedule(self._ki_num / np.repeat(np.maximum(lam, 1e-9), 3))
             self._H0 += self.integral.wrench
             self.integral.update(self._VE_e[0], dt)
         z = self._team_wrench(ref, obs, dyn, sub)
