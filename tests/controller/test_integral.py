@@ -99,3 +99,45 @@ def test_gains_are_validated() -> None:
         Gains(integral_k_i=(1.0, 2.0))
     with pytest.raises(GainError, match="integral_band"):
         Gains(integral_band=(0.01, -1.0))
+
+
+def _ceiling(gains: Gains, lam_t: float, lam_r: float) -> np.ndarray:
+    """ρ D_j k_j / λ_max per axis (6,), the ceiling TeamController.step hands to schedule for
+    the largest eigenvalues λ_max of M_c's translational [kg] and rotational [kg m²] blocks."""
+    dk = np.asarray(gains.D_c) * np.array([gains.k_c] * 3 + [gains.kappa_c] * 3)
+    return gains.integral_routh_share * dk / np.repeat([lam_t, lam_r], 3)
+
+
+def test_the_schedule_keeps_the_gain_within_the_routh_share_and_is_bumpless() -> None:
+    g = Gains()
+    nominal = np.asarray(g.integral_k_i)
+    ig = CooperativeIntegral(g.integral_k_i, g.integral_limit, g.integral_band)
+    e = np.array([1e-3, -2e-3, 5e-4, 0.01, -0.005, 0.02])
+    for _ in range(50):  # a wrench well inside the clamp, so only the rescale can move it
+        ig.update(e, 1e-3)
+    assert np.all(np.abs(ig.wrench) < 0.5 * np.asarray(g.integral_limit))
+    # (inertia [kg], [kg m²]): N = 8's held pose (both blocks below nominal), a light team
+    # (nominal everywhere), N = 2's (translation only), then back up to the nominal
+    for lam_t, lam_r in ((150.0, 4.3), (10.0, 1.0), (58.0, 1.0), (150.0, 4.3), (1.0, 0.1)):
+        ceiling = _ceiling(g, lam_t, lam_r)
+        w0 = ig.wrench.copy()
+        ig.schedule(ceiling)
+        np.testing.assert_allclose(ig.k_i, np.minimum(nominal, ceiling), rtol=1e-12)
+        assert np.all(ig.k_i <= nominal)
+        np.testing.assert_allclose(ig.wrench, w0, rtol=1e-12, atol=1e-15)  # no jump
+        ig.update(e, 1e-3)  # and it integrates with the gain in use from then on
+        np.testing.assert_allclose((ig.wrench - w0) / 1e-3, -ig.k_i * e, rtol=1e-9)
+    # N = 8: 0.3 · 200 · 500 / 150 = 200 N/(m s), 0.3 · 5 · 15 / 4.3 ≈ 5.2 N m/(rad s)
+    ig.schedule(_ceiling(g, 150.0, 4.3))
+    np.testing.assert_allclose(ig.k_i, [200.0] * 3 + [22.5 / 4.3] * 3)
+    # the bound follows the gain: a wound-up integrator stays within ±limit at the new gain
+    for _ in range(100000):
+        ig.update(e, 1e-3)
+    np.testing.assert_allclose(np.abs(ig.wrench), g.integral_limit)
+    ig.schedule(_ceiling(g, 58.0, 1.0))
+    np.testing.assert_allclose(np.abs(ig.wrench), g.integral_limit)
+    # a huge inertia or a zero ceiling never raises the gain or turns the sign
+    ig.schedule(np.zeros(6))
+    assert not np.any(ig.k_i) and not np.any(ig.wrench)
+    ig.schedule(np.full(6, 1e9))
+    np.testing.assert_allclose(ig.k_i, nominal)
