@@ -434,8 +434,19 @@ def child_main(inp: IO[bytes], out: IO[bytes]) -> int:
     return 0
 
 
+def yield_to_the_loop() -> None:
+    """Make this (the recorder) process give way to the session loop: SCHED_BATCH, so the
+    kernel never preempts a running task to wake this one, and the loop's hand-over (which
+    wakes it) does not lose the CPU to the encoder and count the encoder's time as its own.
+    Its share of the CPU is a normal process's (no nice), so it keeps up on a busy machine.
+    Where the system refuses, the default policy stays."""
+    with contextlib.suppress(OSError, AttributeError):  # not Linux, or not allowed
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+
+
 if __name__ == "__main__":
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    yield_to_the_loop()
     _reports = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # whatever else prints goes to standard error, not into the reports
     sys.exit(child_main(sys.stdin.buffer, _reports))
