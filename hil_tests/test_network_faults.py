@@ -161,6 +161,12 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
             """The longest the host went without sending in the 0.1 s before ``t`` [s]."""
             xs = [t - 0.1] + [x for x in sends if t - 0.1 < x <= t] + [t]
             return max(b - a for a, b in zip(xs, xs[1:], strict=False))
+        holes = fl["cmd"].get("holes", {}).get(f"{hil.prefix}/thimble/{th.device_id}/cmd", [])
+
+        def link_hole(t: float, holes: list = holes) -> bool:
+            """Whether the link itself withheld this thimble's commands (a run of lost or
+            held-back ones, faultlink.HOLE_RUN or more) in the 0.1 s before ``t``."""
+            return any(t - 0.1 <= b <= t for _, b, _ in holes)
         last = sts[-1]
         rej = {r.name: last.rejected[r] - base[th.device_id].rejected[r] for r in Reject}
         f = {"safe_after_blackout_start_ms": 1e3 * (first_safe.t_device - bo0),
@@ -173,11 +179,13 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
                                                  for s in sts if active[0] < s.t_device
                                                  < active[-1]),
              "watchdog_trips_outside_blackout": [
-                 round(host_gap(s.t_device), 3) for p, s in zip(sts, sts[1:], strict=False)
+                 (round(host_gap(s.t_device), 3), link_hole(s.t_device))
+                 for p, s in zip(sts, sts[1:], strict=False)
                  if s.mode == Mode.SAFE and p.mode != Mode.SAFE
                  and s.reason == ModeReason.WATCHDOG and active[0] < s.t_device < active[-1]
                  and not bo0 <= s.t_device <= bo1 + 0.2],
              "rejected": {k: v for k, v in rej.items() if v},
+             "link_holes": len(holes),
              "states_lost_at_host": summary["thimbles"][th.name]["states_lost"]}
         figures[th.name] = f
         assert first_safe.reason == ModeReason.WATCHDOG
@@ -187,11 +195,15 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
         assert f["safe_pose_after_blackout_start_ms"] <= 100.0 + 25.0, f
         assert all(s.mode == Mode.SAFE for s in sts if at_rest.t_device <= s.t_device <= bo1)
         # SAFE only in the blackout: the 20 ± 5 ms delay, the 5 % loss, the reordering and
-        # the duplicates alone never trip the 50 ms watchdog. A trip outside it counts
-        # against the link when the host kept sending (no gap > 20 ms, two of its 10 ms
-        # periods, in the 0.1 s before); one after a host stall (a starved machine: its
-        # gap is in the figures) is the watchdog doing its job
-        link_trips = [g for g in f["watchdog_trips_outside_blackout"] if g <= 0.02]
+        # the duplicates never trip the 50 ms watchdog unless they withhold the commands
+        # that long. A trip outside it counts against the device when the host kept sending
+        # (no gap > 20 ms, two of its 10 ms periods, in the 0.1 s before) and the link let
+        # its commands through (no run of 4 or more lost or held back in a row: with 10 %
+        # of commands lost or overtaken such a run comes about once in 10^4 commands, and
+        # the link reports each); one after a host stall (a starved machine: its gap is in
+        # the figures) or after such a hole is the watchdog doing its job
+        link_trips = [g for g, hole in f["watchdog_trips_outside_blackout"]
+                      if g <= 0.02 and not hole]
         assert not link_trips, (f"{len(link_trips)} watchdog trips outside the blackout while "
                                 "the host kept sending", f)
         # the first command forwarded after the blackout (≤ 10 ms later, ≤ 25 ms on its way)

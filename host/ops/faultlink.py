@@ -20,6 +20,10 @@ message overtakes it); with probability ``duplicate`` a second copy ``duplicate_
 later. Blackouts ``AT:DUR`` [s] count from the first command forwarded (≈ the host session's
 start): nothing passes in either direction, also what was already queued.
 
+Each direction also reports, per key, its *holes*: runs of ``HOLE_RUN`` (4) or more messages
+in a row lost or held back, with when they were, since such a run withholds a 100 Hz stream
+for 40 ms or more and so may trip a device's 50 ms watchdog as a real lossy link would.
+
 Counters (what was injected) are written as JSON to ``--stats-file`` every 0.25 s and at
 exit, and printed on stdout at exit (SIGTERM/SIGINT → exit 0).
 """
@@ -135,6 +139,25 @@ class Counters:
     delay_max_ms: float = 0.0
     delay_sum_ms: float = 0.0
     per_key: dict[str, int] = field(default_factory=dict)
+    #: per key, the runs of HOLE_RUN or more messages in a row that were lost or held back
+    #: (reordered): (first arrival, last arrival [s, monotonic], how many); such a run
+    #: withholds the stream for HOLE_RUN periods or more, as a real lossy link can
+    holes: dict[str, list[tuple[float, float, int]]] = field(default_factory=dict)
+    _run: dict[str, tuple[float, int]] = field(default_factory=dict)
+
+    def fate_seen(self, key: str, now: float, withheld: bool) -> None:
+        """Count a message of ``key`` arriving at ``now`` that was lost or held back
+        (``withheld``) or passed on time."""
+        t0, n = self._run.get(key, (now, 0))
+        if withheld:
+            self._run[key] = (t0 if n else now, n + 1)
+        else:
+            if n >= HOLE_RUN:
+                self.holes.setdefault(key, []).append((t0, self._last.get(key, t0), n))
+            self._run[key] = (now, 0)
+        self._last[key] = now
+
+    _last: dict[str, float] = field(default_factory=dict)  # the key's previous arrival
 
     def as_dict(self) -> dict[str, Any]:
         n = max(1, self.forwarded)
@@ -144,7 +167,13 @@ class Counters:
                 "delay_ms": {"min": None if self.forwarded == 0 else round(self.delay_min_ms, 3),
                              "mean": round(self.delay_sum_ms / n, 3),
                              "max": round(self.delay_max_ms, 3)},
-                "per_key": dict(self.per_key)}
+                "per_key": dict(self.per_key),
+                "holes": {k: [list(h) for h in v] for k, v in self.holes.items()}}
+
+
+#: a run of this many messages in a row lost or held back is a hole (``Counters.holes``): at
+#: 100 Hz, 40 ms without a message passing on time
+HOLE_RUN = 4
 
 
 class FaultLink:
@@ -213,6 +242,7 @@ class FaultLink:
                 c.blackout += 1
                 return
             f = fate(self._rng, self.p)
+            c.fate_seen(key, now, f.lost or f.reordered)
             if f.lost:
                 c.lost += 1
                 return

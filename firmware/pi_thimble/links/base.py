@@ -51,6 +51,49 @@ OnMessage = Callable[[Message], None]
 InfoProvider = Callable[[], Info | None]  #: None: no Info to give yet (no reply is sent)
 
 
+class EpochTracker:
+    """The device epoch a host's Commands echo, from the States received (host role).
+
+    A State of another epoch is taken at once when its seq is higher than any seen with the
+    current one (an idle spell renews the epoch while seq goes on). A lower seq is either a
+    restarted device (a new random epoch, seq from 0) or an old State delayed or reordered on
+    its way (a lossy or reordering link): the epoch before the current one is never taken back
+    (a device draws each epoch at random, so it does not come again), and any other is taken
+    once a second, later State confirms it (two States of it with increasing seq; a duplicated
+    frame does not count twice). Without this, one late State of the old epoch after an idle
+    spell turned the host's next Commands into WRONG_EPOCH until the next State, long enough
+    for the device's watchdog.
+    """
+
+    __slots__ = ("epoch", "seq", "previous", "candidate", "candidate_seq")
+
+    def __init__(self) -> None:
+        self.epoch = 0
+        self.seq = -1
+        self.previous: int | None = None
+        self.candidate: int | None = None
+        self.candidate_seq = -1
+
+    def state(self, epoch: int, seq: int) -> None:
+        """A State of ``epoch`` with sequence number ``seq`` was received."""
+        if epoch == self.epoch:
+            self.seq = max(self.seq, seq)
+            return
+        if epoch == self.previous:
+            return  # the old epoch, late: never taken back (a new epoch is drawn at random)
+        if self.epoch == 0 or seq > self.seq:
+            self._take(epoch, seq)
+        elif epoch == self.candidate and seq > self.candidate_seq:
+            self._take(epoch, seq)  # confirmed by a second, later State: a restart
+        else:
+            self.candidate, self.candidate_seq = epoch, seq
+
+    def _take(self, epoch: int, seq: int) -> None:
+        self.previous = self.epoch if self.epoch else None
+        self.epoch, self.seq = epoch, seq
+        self.candidate, self.candidate_seq = None, -1
+
+
 @dataclass(frozen=True)
 class Received:
     """The newest message of one class: msg, t_rx [s, time.monotonic()], count received so far."""
@@ -138,6 +181,9 @@ class Link(ABC):
         self._req_seq = 0
         self._peer_version: int | None = None
         self._version_refused = 0
+        #: host role: the epoch commands echo (``epoch``), the highest State seq seen with
+        #: it, the one before it, and a new epoch seen once at a lower seq (EpochTracker)
+        self._epoch = EpochTracker()
         self._closed = False
         self._receives = RECEIVES[role]
         self._sends = SENDS[role]
@@ -191,10 +237,11 @@ class Link(ABC):
 
     @property
     def epoch(self) -> int:
-        """Host role: the device epoch of the newest State received, which every Command
-        must echo (0 before the first State: the device refuses it as WRONG_EPOCH)."""
-        rx = self._latest.get(State)
-        return 0 if rx is None else int(rx.msg.epoch)  # type: ignore[union-attr]
+        """Host role: the device's current epoch, which every Command must echo (0 before the
+        first State: the device refuses it as WRONG_EPOCH); :class:`EpochTracker` says how a
+        late, reordered State of an older epoch is kept from taking it back."""
+        with self._lock:
+            return self._epoch.epoch
 
     @property
     def peer_version(self) -> int | None:
@@ -347,6 +394,9 @@ class Link(ABC):
             # through object.__setattr__ (same instance, a fraction of the cost per message)
             rx.__dict__.update(msg=msg, t_rx=now, count=(prev.count if prev else 0) + 1)
             latest[cls] = rx
+            if cls is State:
+                assert isinstance(msg, State) and seq is not None
+                self._epoch.state(int(msg.epoch), int(seq))
             if cls is Info:
                 self._info_cv.notify_all()
         cb = self.on_message
