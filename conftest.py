@@ -37,6 +37,10 @@ REALTIME_HOST: dict[str, str] = {
     "hil_tests/test_session_faults.py":
         "thimbles ACTIVE throughout a recorder stall; SAFE ≤ 150 ms after a hung loop",
     "hil_tests/test_haptic_rendering.py": "rendering while the host keeps real time",
+    # not a host session, but a 5,000 frames/s flood needs this machine's spare core: with
+    # another job beside it the neighbour's State rate fell to 88-93 Hz (bound 98 Hz)
+    "hil_tests/test_multi_thimble.py::test_a_flood_on_one_thimble_leaves_the_other_alone":
+        "the neighbour's State rate within 2 % under a flood",
 }
 #: the light real-time tests (device services at 100 Hz, the test's host link)
 REALTIME_DEVICE: dict[str, str] = {
