@@ -42,16 +42,16 @@ demo: $(STAMP)
 test-tools: sshd mcap-node browser systemd-analyze ros2-env
 
 # Two phases (conftest.py): every test but the real-time ones on 2 xdist workers, then the
-# real-time ones (`realtime` marker) with nothing else of the suite beside them: those that
-# run the 1 kHz host one at a time, the light ones (device services) beside them on the other
-# worker. Both phases always run; the target fails if either failed.
+# real-time ones (`realtime` marker) one at a time, with nothing else beside them (beside a
+# host session, the device services' tests and the flood test missed their bounds now and
+# then on this 2-core machine). Both phases always run; the target fails if either failed.
 PYTEST_WORKERS ?= 2
 test: $(STAMP) test-tools
 	@rc=0; \
 	echo "== make test, phase 1 of 2: the suite but its real-time tests, $(PYTEST_WORKERS) workers"; \
 	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup -m "not realtime" --durations=15 || rc=$$?; \
-	echo "== make test, phase 2 of 2: the real-time tests, nothing else beside them"; \
-	$(PY) -m pytest -n 2 --dist loadgroup -m "realtime and not soak" --durations=15 || rc=$$?; \
+	echo "== make test, phase 2 of 2: the real-time tests, one at a time"; \
+	$(PY) -m pytest -n 1 -m "realtime and not soak" --durations=15 || rc=$$?; \
 	exit $$rc
 
 # The soak: hil_tests/test_soak.py (marker `soak`, left out of `make test` for its length)

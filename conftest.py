@@ -5,11 +5,11 @@
   memory per second over a soak, no State lost while the host keeps up with real time). They
   get the ``realtime`` marker, and `make test` runs them in a phase of their own after the
   parallel phase (``-m "not realtime"`` on 2 xdist workers), so nothing of the rest of the
-  suite runs beside them. In that phase the ones that start the 1 kHz host with its MuJoCo
-  team (``REALTIME_HOST``, about one core each) run one at a time, in one xdist group; the
-  light ones (``REALTIME_DEVICE``: device services at 100 Hz and the test's own host link,
-  a fifth of a core) run on the other worker beside them, at most one at a time: two cores
-  are never asked for more than about 1.2.
+  suite runs beside them, and it runs them one at a time (one worker): those that start the
+  1 kHz host with its MuJoCo team (``REALTIME_HOST``, about one core each) and the light ones
+  (``REALTIME_DEVICE``: device services at 100 Hz and the test's own host link) alike, since
+  beside a host session the light ones and the flood test missed their bounds now and then
+  on this 2-core machine. (The groups still keep them apart under ``-n 2``.)
 - **Shared set-up stays shared.** The modules in ``WHOLE_MODULES`` run whole on one worker.
 - **Under CI nothing skips for a missing tool or privilege.** With ``CI=true`` in the
   environment a skipped test fails the run and names what was missing, except the tests that
