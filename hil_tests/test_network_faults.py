@@ -161,12 +161,14 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
             """The longest the host went without sending in the 0.1 s before ``t`` [s]."""
             xs = [t - 0.1] + [x for x in sends if t - 0.1 < x <= t] + [t]
             return max(b - a for a, b in zip(xs, xs[1:], strict=False))
-        holes = fl["cmd"].get("holes", {}).get(f"{hil.prefix}/thimble/{th.device_id}/cmd", [])
+        quiet = fl["cmd"]["quiet"].get(f"{hil.prefix}/thimble/{th.device_id}/cmd", [])
 
-        def link_hole(t: float, holes: list = holes) -> bool:
-            """Whether the link itself withheld this thimble's commands (a run of lost or
-            held-back ones, faultlink.HOLE_RUN or more) in the 0.1 s before ``t``."""
-            return any(t - 0.1 <= b <= t for _, b, _ in holes)
+        def link_quiet(t: float, quiet: list = quiet) -> float:
+            """The longest the link went without forwarding a fresh command of this thimble
+            in the 0.1 s before ``t`` [s] (its quiet spells, faultlink.QUIET_S or longer;
+            0.0: none)."""
+            return max([min(b, t) - a for a, b in quiet if t - 0.1 <= b and a <= t],
+                       default=0.0)
         last = sts[-1]
         rej = {r.name: last.rejected[r] - base[th.device_id].rejected[r] for r in Reject}
         f = {"safe_after_blackout_start_ms": 1e3 * (first_safe.t_device - bo0),
@@ -178,14 +180,15 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
                                                  bo0 <= s.t_device <= bo1 + 0.2
                                                  for s in sts if active[0] < s.t_device
                                                  < active[-1]),
+             # (the host's longest gap, the link's longest quiet spell) before each [s]
              "watchdog_trips_outside_blackout": [
-                 (round(host_gap(s.t_device), 3), link_hole(s.t_device))
+                 (round(host_gap(s.t_device), 3), round(link_quiet(s.t_device), 3))
                  for p, s in zip(sts, sts[1:], strict=False)
                  if s.mode == Mode.SAFE and p.mode != Mode.SAFE
                  and s.reason == ModeReason.WATCHDOG and active[0] < s.t_device < active[-1]
                  and not bo0 <= s.t_device <= bo1 + 0.2],
              "rejected": {k: v for k, v in rej.items() if v},
-             "link_holes": len(holes),
+             "link_quiet_spells": len(quiet),
              "states_lost_at_host": summary["thimbles"][th.name]["states_lost"]}
         figures[th.name] = f
         assert first_safe.reason == ModeReason.WATCHDOG
@@ -196,16 +199,14 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
         assert all(s.mode == Mode.SAFE for s in sts if at_rest.t_device <= s.t_device <= bo1)
         # SAFE only in the blackout: the 20 ± 5 ms delay, the 5 % loss, the reordering and
         # the duplicates never trip the 50 ms watchdog unless they withhold the commands
-        # that long. A trip outside it counts against the device when the host kept sending
-        # (no gap > 20 ms, two of its 10 ms periods, in the 0.1 s before) and the link let
-        # its commands through (no run of 4 or more lost or held back in a row: with 10 %
-        # of commands lost or overtaken such a run comes about once in 10^4 commands, and
-        # the link reports each); one after a host stall (a starved machine: its gap is in
-        # the figures) or after such a hole is the watchdog doing its job
-        link_trips = [g for g, hole in f["watchdog_trips_outside_blackout"]
-                      if g <= 0.02 and not hole]
-        assert not link_trips, (f"{len(link_trips)} watchdog trips outside the blackout while "
-                                "the host kept sending", f)
+        # that long. The link reports each spell of 30 ms or more in which it forwarded no
+        # fresh command of the thimble (lost ones, jitter, a late one, a host that stalled):
+        # a trip after such a spell of 40 ms or more is the watchdog doing its job, one
+        # without is the device's fault (commands reached it ≤ 40 ms apart, so its 50 ms
+        # deadline never came; the 10 ms left cover the delivery from the link to it)
+        device_trips = [q for _, q in f["watchdog_trips_outside_blackout"] if q < 0.04]
+        assert not device_trips, (f"{len(device_trips)} watchdog trips outside the blackout "
+                                  "while the link forwarded commands ≤ 40 ms apart", f)
         # the first command forwarded after the blackout (≤ 10 ms later, ≤ 25 ms on its way)
         # makes it ACTIVE, shown by the next State (≤ 10 ms): ≈ 45 ms, ≤ 53 ms measured under
         # load; 150 ms keeps 100 ms of margin for a loaded machine and stays far below the
@@ -261,3 +262,23 @@ def test_fault_link_fates_match_the_parameters() -> None:
     assert [fate(rng2, p) for _ in range(1000)] == fs[:1000]
     assert in_blackout(17.5, 10.0, [(7.0, 2.0)]) and not in_blackout(19.0, 10.0, [(7.0, 2.0)])
     assert not in_blackout(17.5, None, [(7.0, 2.0)])
+
+
+def test_fault_link_reports_a_quiet_spell_only_where_no_fresh_command_passed() -> None:
+    """The quiet spells the watchdog check above is judged by (pure): an overtaken message
+    or a duplicate's second copy does not end a spell, a fresh one does, and only spells of
+    QUIET_S or longer are kept."""
+    from host.ops.faultlink import QUIET_S, Counters
+
+    c = Counters()
+    k = "pt/thimble/1/cmd"
+    c.forwarded_at(k, 1, 0.000)
+    c.forwarded_at(k, 2, 0.010)   # 10 ms: no spell
+    c.forwarded_at(k, 2, 0.015)   # the duplicate's second copy of no. 2
+    c.forwarded_at(k, 4, 0.030)   # no. 3 lost or held back: 20 ms, still no spell
+    c.forwarded_at(k, 3, 0.055)   # no. 3 overtaken by no. 4: the device refuses it
+    c.forwarded_at(k, 5, 0.075)   # 45 ms after no. 4: a spell
+    c.forwarded_at("pt/thimble/2/cmd", 1, 0.5)
+    assert c.quiet == {k: [(0.030, 0.075)]}
+    assert QUIET_S <= 0.045 - 0.01
+    assert c.as_dict()["quiet"] == {k: [[0.030, 0.075]]}

@@ -20,9 +20,12 @@ message overtakes it); with probability ``duplicate`` a second copy ``duplicate_
 later. Blackouts ``AT:DUR`` [s] count from the first command forwarded (≈ the host session's
 start): nothing passes in either direction, also what was already queued.
 
-Each direction also reports, per key, its *holes*: runs of ``HOLE_RUN`` (4) or more messages
-in a row lost or held back, with when they were, since such a run withholds a 100 Hz stream
-for 40 ms or more and so may trip a device's 50 ms watchdog as a real lossy link would.
+Each direction also reports, per key, its *quiet spells*: when the link went ``QUIET_S``
+(30 ms) or longer without forwarding a fresh message of that key, one newer than every message
+of the key it forwarded before (a reordered message that arrives after a newer one, or a
+duplicate's second copy, is not fresh: the device refuses it). Lost messages, the jitter, a
+late message and a host that stops sending all make such a spell; it is what a device's 50 ms
+watchdog sees, so a trip without one is the device's fault.
 
 Counters (what was injected) are written as JSON to ``--stats-file`` every 0.25 s and at
 exit, and printed on stdout at exit (SIGTERM/SIGINT → exit 0).
@@ -139,25 +142,20 @@ class Counters:
     delay_max_ms: float = 0.0
     delay_sum_ms: float = 0.0
     per_key: dict[str, int] = field(default_factory=dict)
-    #: per key, the runs of HOLE_RUN or more messages in a row that were lost or held back
-    #: (reordered): (first arrival, last arrival [s, monotonic], how many); such a run
-    #: withholds the stream for HOLE_RUN periods or more, as a real lossy link can
-    holes: dict[str, list[tuple[float, float, int]]] = field(default_factory=dict)
-    _run: dict[str, tuple[float, int]] = field(default_factory=dict)
+    #: per key, the spells of QUIET_S or longer without a fresh message forwarded: (the last
+    #: fresh forward before, the first after [s, monotonic]); see the module doc
+    quiet: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    _fresh: dict[str, tuple[int, float]] = field(default_factory=dict)  # (arrival no., when)
 
-    def fate_seen(self, key: str, now: float, withheld: bool) -> None:
-        """Count a message of ``key`` arriving at ``now`` that was lost or held back
-        (``withheld``) or passed on time."""
-        t0, n = self._run.get(key, (now, 0))
-        if withheld:
-            self._run[key] = (t0 if n else now, n + 1)
-        else:
-            if n >= HOLE_RUN:
-                self.holes.setdefault(key, []).append((t0, self._last.get(key, t0), n))
-            self._run[key] = (now, 0)
-        self._last[key] = now
-
-    _last: dict[str, float] = field(default_factory=dict)  # the key's previous arrival
+    def forwarded_at(self, key: str, arrival: int, now: float) -> None:
+        """Note the ``arrival``-th message of ``key`` forwarded at ``now``: fresh when it
+        arrived after every message of the key forwarded before."""
+        last = self._fresh.get(key)
+        if last is not None and arrival <= last[0]:
+            return  # overtaken, or a duplicate's second copy: the device refuses it
+        if last is not None and now - last[1] >= QUIET_S:
+            self.quiet.setdefault(key, []).append((last[1], now))
+        self._fresh[key] = (arrival, now)
 
     def as_dict(self) -> dict[str, Any]:
         n = max(1, self.forwarded)
@@ -168,12 +166,12 @@ class Counters:
                              "mean": round(self.delay_sum_ms / n, 3),
                              "max": round(self.delay_max_ms, 3)},
                 "per_key": dict(self.per_key),
-                "holes": {k: [list(h) for h in v] for k, v in self.holes.items()}}
+                "quiet": {k: [list(q) for q in v] for k, v in self.quiet.items()}}
 
 
-#: a run of this many messages in a row lost or held back is a hole (``Counters.holes``): at
-#: 100 Hz, 40 ms without a message passing on time
-HOLE_RUN = 4
+#: a spell this long without a fresh message forwarded is reported (``Counters.quiet``): three
+#: periods of a 100 Hz stream, 20 ms short of a device's 50 ms watchdog
+QUIET_S = 0.03
 
 
 class FaultLink:
@@ -189,7 +187,7 @@ class FaultLink:
         self._rng = random.Random(params.seed)
         self._lock = threading.Lock()
         self._cv = threading.Condition(self._lock)
-        self._heap: list[tuple[float, int, str, str, bytes, float]] = []
+        self._heap: list[tuple[float, int, str, str, bytes, float, int]] = []
         self._tie = itertools.count()
         self.counters = {d: Counters() for d in DIRECTIONS}
         self.t0: float | None = None
@@ -242,15 +240,15 @@ class FaultLink:
                 c.blackout += 1
                 return
             f = fate(self._rng, self.p)
-            c.fate_seen(key, now, f.lost or f.reordered)
             if f.lost:
                 c.lost += 1
                 return
             c.reordered += f.reordered
             c.duplicated += f.duplicated
+            arrival = c.per_key[key]
             for d in f.delays:
                 heapq.heappush(self._heap, (now + d, next(self._tie), direction, key, payload,
-                                            now))
+                                            now, arrival))
             self._cv.notify()
 
     def _on_query(self, query: zenoh.Query) -> None:
@@ -295,7 +293,7 @@ class FaultLink:
                 if due > now:
                     self._cv.wait(due - now)
                     continue
-                _, _, direction, key, payload, t_arrival = heapq.heappop(self._heap)
+                _, _, direction, key, payload, t_arrival, arrival = heapq.heappop(self._heap)
                 c = self.counters[direction]
                 if in_blackout(now, self.t0, self.p.blackouts):
                     c.blackout += 1
@@ -305,8 +303,10 @@ class FaultLink:
                 self._publisher(direction, key).put(payload)
             except Exception as exc:  # noqa: BLE001 - a closed session at shutdown
                 log.debug("forward failed: %s", exc)
-            lat = 1e3 * (time.monotonic() - t_arrival)  # the delay as injected [ms]
+            sent = time.monotonic()
+            lat = 1e3 * (sent - t_arrival)  # the delay as injected [ms]
             with self._lock:
+                c.forwarded_at(key, arrival, sent)
                 c.delay_min_ms = min(c.delay_min_ms, lat)
                 c.delay_max_ms = max(c.delay_max_ms, lat)
                 c.delay_sum_ms += lat
