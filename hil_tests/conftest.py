@@ -601,7 +601,8 @@ def host_run_factory(tmp_path: Path) -> Iterator[Callable[..., HostRun]]:
             cmd += ["--mode", mode]
         if duration is not None:
             cmd += ["--duration", str(duration)]
-        cmd += ["--record", str(rec)] if rec is not None else ["--no-record"]
+        # the tests judge the recording themselves (HostRun.metrics): no figures drawn
+        cmd += ["--record", str(rec), "--no-figures"] if rec is not None else ["--no-record"]
         cmd += list(extra)
         out, log_path = tmp_path / f"run{k}.out", tmp_path / f"run{k}.log"
         r = HostRun(_popen(cmd, log_path, stdout_path=out), out, log_path, rec,
