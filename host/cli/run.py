@@ -275,8 +275,6 @@ def _run_session(args: argparse.Namespace, operator: OperatorSource,
                         rendering=getattr(args, "rendering", "force"))
     if args.hold:  # a long hold: the hard stop that much later
         cfg = dataclasses.replace(cfg, max_duration_s=cfg.max_duration_s + args.hold)
-    if duration is not None and duration > cfg.max_duration_s:  # asked for: no hard stop first
-        cfg = dataclasses.replace(cfg, max_duration_s=duration)
     meta: dict[str, Any] = {"command": "run", "operator": args.operator,
                             "n_robots": args.robots, "hold_s": args.hold}
     if truth and rec_path is not None:

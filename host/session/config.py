@@ -32,7 +32,7 @@ class SessionConfig:
     jitter_s: float = 0.01
     duration_s: float | None = None  # stop at t = duration (None: operator done + settle)
     settle_s: float = 1.0  # run on after the operator says it is done [s]
-    max_duration_s: float = 120.0  # hard stop [s]
+    max_duration_s: float = 120.0  # hard stop [s] of a session without ``duration_s``
     velocity_cutoff_hz: float = 2.0  # cooperative fingertip-velocity low-pass [Hz]
     velocity_order: int = 4  # its order (Butterworth)
     relative_cutoff_hz: float = 2.0  # relative (aperture) low-pass [Hz]

@@ -345,11 +345,11 @@ class TeleopSession:
         return t if getattr(src, "done", False) or getattr(src, "finished", False) else None
 
     def _finished(self, t: float, done_at: float | None) -> bool:
-        """The end conditions after the tick at ``t``: the duration, or the operator done and
-        settled; and the hard stop."""
+        """The end conditions after the tick at ``t``: the duration asked for, whatever its
+        length; without one, the operator done and settled, or the hard stop."""
         cfg = self.cfg
-        if cfg.duration_s is not None and t >= cfg.duration_s:
-            return True
+        if cfg.duration_s is not None:
+            return t >= cfg.duration_s
         if done_at is not None and t - done_at >= cfg.settle_s:
             return True
         if t >= cfg.max_duration_s:

@@ -367,3 +367,19 @@ def test_duration_histogram_matches_numpy_within_its_resolution_in_constant_memo
         assert h.percentile(q) == pytest.approx(float(np.percentile(x, q)), rel=0.011), q
     assert h.percentile(100) == 0.25 and h.percentile(0) == 0.0
     assert math.isnan(DurationHistogram().percentile(50))  # nothing counted: no figure
+
+
+def test_an_asked_duration_beats_the_hard_stop_which_ends_a_session_without_one() -> None:
+    """``duration_s`` runs that long even past ``max_duration_s`` (`run --duration 318` once
+    stopped at the 120 s hard stop); without a duration the hard stop ends an operator that
+    never says it is done."""
+    from sim.team.mujoco_team import MujocoTeam
+    from sim.team.scene import SceneConfig, build_scene
+
+    params = ScriptedParams(durations=PhaseDurations(approach=5.0, close=5.0, lift=5.0,
+                                                     carry=5.0, place=5.0, open=5.0))
+    for cfg, t_end in ((SessionConfig(realtime=False, duration_s=0.4, max_duration_s=0.2), 0.4),
+                       (SessionConfig(realtime=False, max_duration_s=0.2), 0.2)):
+        team = MujocoTeam(build_scene(SceneConfig(n_robots=2, table_size=(0.6, 0.6))))
+        summary = TeleopSession(team, ScriptedOperator(params, threaded=False), {}, cfg).run()
+        assert summary["t_end_s"] == pytest.approx(t_end, abs=2e-3), cfg
