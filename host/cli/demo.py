@@ -26,6 +26,7 @@ from host.experiments import felt_truth
 from host.experiments.iv import MAX_HOLD_S, PickPlaceConfig, PickPlaceHooks, run_pick_and_place
 from host.experiments.latency_report import format_stages
 from host.experiments.outcome import clean
+from host.experiments.session_report import PAPER_IV
 from host.ros2.options import add_ros2_arguments, check_domain, tap_factory
 from host.session.loop import Progress
 from host.session.runner import recording_failure
@@ -89,7 +90,6 @@ class LiveLine:
 
 def summary_table(m: dict[str, Any]) -> str:
     """The end-of-demo table: measured against the paper / goal."""
-    from host.experiments.session_report import PAPER_IV  # deferred: matplotlib (≈ 1 s)
 
     def vec(v: Any) -> str:
         return "[" + ", ".join(f"{x:+.2e}" for x in v) + "]"

@@ -17,7 +17,7 @@ from pathlib import Path
 from pi_thimble.errors import ConfigError
 
 from host.cli.common import input_file, output_dir
-from host.experiments import felt_truth
+from host.experiments import felt_truth, session_report
 from host.experiments.outcome import clean
 from host.recording.recorder import MCAP_MAGIC, is_complete, read_recording
 
@@ -40,7 +40,6 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from host.experiments import session_report  # deferred: matplotlib (≈ 1 s to import)
 
     path: Path = input_file("RECORDING", args.recording, "an .mcap recording")
     with open(path, "rb") as f:

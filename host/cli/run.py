@@ -49,7 +49,7 @@ from host.cli.common import (
 )
 from host.cli.demo import LiveLine
 from host.controller.rendering import add_rendering_arguments, check_finger_stiffness
-from host.experiments import felt_truth
+from host.experiments import felt_truth, session_report
 from host.experiments.iv import MAX_HOLD_S
 from host.experiments.latency_report import format_stages, latency_stages
 from host.experiments.outcome import clean
@@ -331,11 +331,10 @@ def _from_recording(rec_path: Path, *, figures: bool,
     """The per-stage latency of the haptic path, the report's felt force (FSR-based and
     against the emulated fingers' ``truth``: ``felt_force``) and (``figures``) the session's
     figures and metrics next to the recording (as `replay` writes them), from the recording."""
-    from host.experiments import session_report  # deferred: matplotlib (≈ 1 s to import)
-
     out: dict[str, Any] = {}
     try:
-        rec = read_recording(rec_path)
+        # the figures draw on more channels than the metrics and the latency read
+        rec = read_recording(rec_path, where=None if figures else session_report.series_topic)
         out["latency"] = latency_stages(rec)
         if figures:
             m = session_report.report(rec, rec_path.parent, rec_path.stem,

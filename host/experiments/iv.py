@@ -39,7 +39,7 @@ from typing import Any
 
 from pi_thimble.zenoh_session import open_session
 
-from host.experiments import felt_truth
+from host.experiments import felt_truth, session_report
 from host.operators.base import OperatorSource
 from host.operators.scripted import PICK_AND_PLACE_GAINS, ScriptedOperator, ScriptedParams
 from host.recording.recorder import read_recording
@@ -115,8 +115,6 @@ def run_pick_and_place(cfg: PickPlaceConfig | None = None,
     when ``hooks.during`` may kill one), the scripted operator, the team, the recorded
     session; then the report from the recording (host.experiments.session_report).
     """
-    from host.experiments import session_report  # deferred: matplotlib (≈ 1 s to import)
-
     cfg = cfg or PickPlaceConfig()
     hooks = hooks or PickPlaceHooks()
     wall0 = time.perf_counter()
@@ -161,7 +159,7 @@ def run_pick_and_place(cfg: PickPlaceConfig | None = None,
     finally:
         services.close()
         operator.close()
-    m = _metrics(cfg, stem, rec_path, summary, session_report, truth)
+    m = _metrics(cfg, stem, rec_path, summary, truth)
     wall = time.perf_counter() - wall0
     m["wall_time_s"] = round(wall, 3)
     (out / f"{stem}.json").write_text(json.dumps(session_report.clean(m), indent=2) + "\n")
@@ -188,7 +186,7 @@ SESSION_FIGURES = ("t_end_s", "wall_s", "realtime_factor", "max_lag_s", "operato
 
 
 def _metrics(cfg: PickPlaceConfig, stem: str, rec_path: Path, summary: dict[str, Any],
-             session_report: Any, truth: dict[str, Path]) -> dict[str, Any]:
+             truth: dict[str, Path]) -> dict[str, Any]:
     """The report of the recording (against the thimbles' truth), the session's figures
     beside it, and the failures."""
     rec_data = read_recording(rec_path)
@@ -214,8 +212,6 @@ def pad_share(s: dict[str, Any]) -> dict[str, Any]:
     (``pad_force_mean_per_pad`` [N]), the smallest (``pad_force_min``) and its share of the
     mean (``pad_force_min_share``; the goal is ≥ ``PAD_SHARE_MIN``)."""
     import numpy as np
-
-    from host.experiments import session_report  # deferred: matplotlib (≈ 1 s to import)
 
     pf = s.get("pad_forces")
     if pf is None or pf.ndim != 2 or pf.shape[0] != s["t"].shape[0]:

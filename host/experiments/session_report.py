@@ -48,19 +48,15 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
 from pi_thimble.protocol import Mode
 
-from host.controller.mappings import internal_force  # noqa: E402
-from host.errors import ControllerError  # noqa: E402
+from host.controller.mappings import internal_force
+from host.errors import ControllerError
 from host.experiments import felt_truth
 from host.experiments.latency_report import latency_stages
 from host.experiments.metrics import object_dropped
-from host.experiments.outcome import clean  # noqa: E402
+from host.experiments.outcome import clean
 
 MANIPULATION = ("lift", "carry", "place")
 GRASP = ("close", "lift", "carry", "place", "open")
@@ -87,6 +83,14 @@ def _mode_value(v: Any) -> int:
     """A recorded thimble mode as its number: recordings store the name (``"ACTIVE"``), older
     ones the number."""
     return int(Mode[v]) if isinstance(v, str) else int(v)
+
+
+def series_topic(topic: str) -> bool:
+    """Whether :func:`series` (and so :func:`metrics`) and the haptic path's latency read
+    ``topic``: a ``read_recording(where=series_topic)`` decodes only these (about a third of
+    a session's bytes)."""
+    return topic in ("/subtask/state", "/session/info", "/sim/object") or (
+        topic.startswith("/thimble/") and topic.endswith(("/state", "/command")))
 
 
 def series(rec: dict[str, list[tuple[float, dict]]]) -> dict[str, Any]:
@@ -419,10 +423,21 @@ def goal_check(m: dict[str, Any]) -> dict[str, bool]:
 # ------------------------------------------------------------------------------ figures
 
 
+def _pyplot() -> Any:
+    """matplotlib's pyplot on the Agg back end, imported only when a figure is drawn (about
+    1 s: a session run without figures, or the metrics alone, never pays it)."""
+    import matplotlib  # deferred: ≈ 1 s to import, for the figures only
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # deferred: as above
+
+    return plt
+
+
 def figure_velocity(s: dict[str, Any], path: Path, title: str = "") -> Path:
     """Fig. 9: cooperative velocity desired (blue) vs actual (green), x, y, z, and the error."""
     t, vd, va = s["t"], s["v_c_d"], s["v_c"]
-    fig, ax = plt.subplots(2, 3, figsize=(13, 6), sharex=True)
+    fig, ax = _pyplot().subplots(2, 3, figsize=(13, 6), sharex=True)
     for k, name in enumerate("xyz"):
         ax[0, k].plot(t, vd[:, k], color="tab:blue", lw=1.2, label="desired")
         ax[0, k].plot(t, va[:, k], color="tab:green", lw=1.0, ls="--", label="actual")
@@ -442,7 +457,7 @@ def figure_velocity(s: dict[str, Any], path: Path, title: str = "") -> Path:
 def figure_force(s: dict[str, Any], path: Path, title: str = "") -> Path:
     """Fig. 10: internal force at the robots vs the finger force measured by the FSRs."""
     t = s["t"]
-    fig, ax1 = plt.subplots(figsize=(10, 4.5))
+    fig, ax1 = _pyplot().subplots(figsize=(10, 4.5))
     ax1.plot(t, s["squeeze"], color="tab:blue", lw=1.0,
              label="internal force at the robots (mean pad squeeze)")
     ax1.plot(t, s["sigma"], color="tab:cyan", lw=0.8, ls=":", label="σ (rendered)")
@@ -472,7 +487,7 @@ def _save(fig: Any, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _pyplot().close(fig)
     return path
 
 

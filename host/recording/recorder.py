@@ -26,7 +26,7 @@ import platform
 import socket
 import threading
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import IO, Any, Protocol, Self, runtime_checkable
 
@@ -445,16 +445,21 @@ def time_origin_ns(path: str | os.PathLike[str]) -> int:
     return 0
 
 
-def read_recording(path: str | os.PathLike[str], channels: Iterable[str] | None = None
+def read_recording(path: str | os.PathLike[str], channels: Iterable[str] | None = None, *,
+                   where: Callable[[str], bool] | None = None
                    ) -> dict[str, list[tuple[float, dict[str, Any]]]]:
     """Read a recording: {channel: [(t [s], message dict), ...]} in time order per channel;
-    t is session time (log time minus ``time_origin_ns``) for old and new files alike."""
+    t is session time (log time minus ``time_origin_ns``) for old and new files alike. Only
+    the ``channels`` named, and of those only the ones ``where`` keeps (decoding the JSON is
+    most of the cost: a reader that needs a few channels names them)."""
     p = Path(path)
     if not p.is_file():
         raise RecordingError(f"recording {p} does not exist")
     origin = time_origin_ns(p)
     out: dict[str, list[tuple[float, dict[str, Any]]]] = {}
     for topic, ns, data in _read_raw(p, channels):
+        if where is not None and not where(topic):
+            continue
         out.setdefault(topic, []).append(((ns - origin) / 1e9, json.loads(data)))
     for msgs in out.values():
         msgs.sort(key=lambda x: x[0])  # stable: equal times keep file order
