@@ -52,6 +52,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
+
 from host.recording.foxglove_scene import (
     SCENE_CHANNEL,
     TF_CHANNEL,
@@ -76,6 +78,16 @@ log = logging.getLogger(__name__)
 _FRAME = struct.Struct("<I")  # little-endian payload length [B]
 F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", 1031)  # Linux
 PIPE_BYTES = 1 << 20  #: the hand-over pipe's size (Linux allows 1 MiB unprivileged) [B]
+
+
+def _plain(message: object) -> object:
+    """A dict message with its numpy arrays as lists (also in nested dicts): what the child
+    encodes is the same (JSON has no arrays), and ``tolist`` and pickling lists cost a sixth
+    of pickling the arrays (a /subtask/state message: 5 µs against 32 µs here)."""
+    if type(message) is not dict:
+        return message
+    return {k: v.tolist() if type(v) is np.ndarray else _plain(v) if type(v) is dict else v
+            for k, v in message.items()}
 
 
 def _frame(call: tuple[object, ...]) -> bytes:
@@ -268,7 +280,7 @@ class RecorderProcess(RecorderBase):
         time_to_ns(t)
         with self._lock:
             self._require_open()
-            if self._enqueue((op, channel, float(t), message), channel):
+            if self._enqueue((op, channel, float(t), _plain(message)), channel):
                 self._counts[channel] = self._counts.get(channel, 0) + 1
 
     def _require_open(self) -> None:
