@@ -357,7 +357,7 @@ PARAMS = """## Parameters and where they come from
 | joint viscous damping / Coulomb friction (plant) | 0.05 N m s/rad / 0.005 N m | what is left of a torque-controlled LWR joint's friction behind its joint-torque loop; an assumption (no datasheet gives it). The robustness section runs 0.02 and 0.05 N m |
 | joint friction compensation (controller) | 80 % of the plant's Coulomb and viscous values, tanh smoothing 0.002 rad/s; the Coulomb term read from q̇_ref + g q̇, q̇_ref = J^# W v_c^d the joint velocity the cooperative reference asks for, g the gate of the measured q̇ (1 while ‖v_c^d‖ > 0, fading to 0 over 0.5 s once the reference stops) | a friction model identified on the robot, as real torque controllers carry; the 20 % error stands for the identification error. Led by the reference it leads the motion out of rest and through its reversals, as a friction feed-forward does; the gate keeps the measured q̇ from kicking a joint that breaks away from rest (the tanh steps from 0 to f̂_c within 2 mrad/s): with integral action on, that kick threw the team 0.8 mm past its set point at 0.05 N m (`host/controller/friction.py`) |
 | online identification of the Coulomb coefficient (controller) | γ = 5 1/s, full rate from \\|q̇_ref\\| = 0.05 rad/s on, f̂_c within 0.8 … 1.5 × the identified value | the adaptive Coulomb compensation (a friction observer of the model's parameter): ḟ̂_c = γ clip(q̇_ref / 0.05, ±1) τ_fb per joint, τ_fb the joint torque of the cooperative feedback; what pushes a joint with its motion throughout is friction the model lacks, inertia and load errors push with and against it in turn. The range is the identification's own uncertainty (−20 % … +50 %); (0.5, 2.0) let joints that barely move drift to its ends and (ii) N = 4 at 0.05 N m missed (peak 0.0188 rad/s on the object) |
-| integral action on the cooperative pose error (controller) | K_I = 1000 N/(m s) ×3, 10 N m/(rad s) ×3; \\|h_c^I\\| ≤ 5 N, 0.5 N m per axis; integrates only while ‖Δp_c‖ ≤ 5 mm and ‖Δθ_c‖ ≤ 0.05 rad; restarted at each latch | the integral part of an industrial arm's Cartesian PID against constant disturbances (the friction the model lacks, the load the feed-forward has not identified): the paper's impedance leaves them at d / k_c, and a static error that differs between the start and the end of a motion is the paper's mean velocity error (at 0.05 N m, (i) N = 2 started its window 1.04 mm off and missed by a factor 3). Routh: K_I < D k / M, the gains keep ≤ 0.3 of it up to N = 8 (K_I = 3000 N/(m s) oscillated at N = 2: peak 0.015 m/s). Bounded and banded so that the impedance the paper asks for holds everywhere else (`host/controller/integral.py`; on in the session too, `Gains`) |
+| integral action on the cooperative pose error (controller) | K_I = min(nominal, 0.3 D k / λ_max(M_c)) per block, every step (nominal 1000 N/(m s) ×3, 10 N m/(rad s) ×3; ≈ 520, 375, 190–215 N/(m s) at N = 2, 4, 8 in (i)'s held pose); \\|h_c^I\\| ≤ 5 N, 0.5 N m per axis; integrates only while ‖Δp_c‖ ≤ 5 mm and ‖Δθ_c‖ ≤ 0.05 rad; restarted at each latch | the integral part of an industrial arm's Cartesian PID against constant disturbances (the friction the model lacks, the load the feed-forward has not identified): the paper's impedance leaves them at d / k_c, and a static error that differs between the start and the end of a motion is the paper's mean velocity error (at 0.05 N m, (i) N = 2 started its window 1.04 mm off and missed by a factor 3). Routh: K_I < D k / λ_max along each eigenvector of the team's cooperative inertia M_c; the fixed 1000 N/(m s) was 0.6 of that bound at N = 2, 0.8 at N = 4 and above it at N = 8, so the gain is scheduled down to 0.3 of it (`Gains.integral_routh_share`), the state rescaled so that h_c^I does not jump at a gain change (docs/controller.md, "What a real torque-controlled arm adds"; K_I = 3000 N/(m s) oscillated at N = 2: peak 0.015 m/s). Bounded and banded so that the impedance the paper asks for holds everywhere else (`host/controller/integral.py`; on in the session too, `Gains`) |
 | relative rotational stiffness κ_r (controller) | 50 N m/rad | the paper gives none (was 15, κ_c's value). Only κ_r holds a point-contact pad's orientation to the object's (its rolling resistance is ≈ 3 mN m), and the formation (13) follows the pads' orientations: at 15 N m/rad a 2 kg object's lift-off pitched the two pads of N = 2 by ±43 mrad against each other and turned the object by 0.052 rad (target missed); 50 N m/rad holds them to ±13 mrad (0.016 rad), damping ratio ≈ 1 with the wrist's rotational inertia and D_r's 5 N m s/rad |
 | pad | sphere, radius 2 cm, 50 g, below the wrist F/T sensor | a soft fingertip pad |
 | pad sliding friction μ | 1.0 (robustness: 0.5) | silicone or polyurethane rubber on a dry hard surface: μ ≈ 0.5–1.2 (rubber friction; e.g. Persson, *Sliding Friction*, 2000) |
@@ -438,7 +438,11 @@ experiments and the teleoperation session use:
   on in the session as well). What it meets: the static error a joint's dry friction leaves
   after a move. At 0.05 N m per joint (i) N = 2 started its window 1.04 mm off the set point
   and ended it 0.12 mm off: mean y error −7.3e-5 m/s; with it, both ends are within a few
-  tenths of a millimetre of each other.
+  tenths of a millimetre of each other. Its gain is scheduled with the team's inertia, every
+  step: K_I = min(nominal, 0.3 D k / λ_max) per block, λ_max the largest eigenvalue of the
+  cooperative inertia M_c (Routh; docs/controller.md, "What a real torque-controlled arm
+  adds"). The fixed nominal gain was above the Routh bound at N = 8: the loop's slow 0.3 Hz
+  pair grew through (i)'s window, and (i) N = 8 seeds 1–4 and N = 6 seed 3 failed with it.
 - **The measured q̇ in the friction feed-forward only while the reference moves** and **the
   Coulomb coefficient identified online** (`host.controller.friction`; used by the
   experiments, which carry a friction model; the session has none, as before). The gate
@@ -991,7 +995,9 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
         "joint friction model (`host/controller/friction.py`), and, from the lift on, the "
         "object's load fed forward from the measured wrench, h_ff = −LP(h_c^m) (2 Hz, "
         "`host.controller.grasp.LoadCompensation`), frozen before the paper's window in (i) "
-        "and (ii) so that sensor noise adds no velocity error there; in (iii) it follows the "
+        "and (ii) so that sensor noise adds no velocity error there (frozen as the mean over "
+        "the 3 s before: the low-pass's last sample kept about 0.2 N of noise as an offset, "
+        "0.4 mm of pose error at N = 6); in (iii) it follows the "
         "lift; integral action on the cooperative pose error, bounded "
         "(`host.controller.integral`); the friction model's Coulomb coefficient identified "
         "online (see \"The controller additions\").\n")
@@ -1008,7 +1014,8 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
         "made; the prelude (minimum-jerk cooperative moves) lifts the object by its first 5 mm "
         "in 1.5 s and holds 1 s (the pads take the weight from the table), then lifts it to "
         "5 cm and, for (i), moves it −0.178 m in y in 2.5 s; settle 3 s, freeze the load "
-        "estimate, settle 3 s; then the paper's profile.\n"
+        "estimate as the mean of the measured load over that settle, settle 3 s; then the "
+        "paper's profile.\n"
         "- (iii): pads 5 cm from the object; tare; every end effector approaches at 0.05 m/s "
         "along its normal, a pad that feels contact waiting for the others, then all until "
         "the largest filtered squeeze reaches 2 F (the paper's 30 N at N = 2); then a fixed "

@@ -229,6 +229,10 @@ class LoadCompensation:
     ``track_unarmed``: the estimate is then current when it is armed), faded in over
     ``ramp_s`` once armed and out once disarmed; :meth:`freeze` then holds the estimate (a
     payload identified once, so that the sensor noise adds a constant, not a velocity error).
+    The low-pass still passes the noise below its cutoff, and a freeze keeps the sample it
+    happens to hold as a constant offset (about 0.2 N on the object at N = 6, 0.4 mm of
+    cooperative error at k_c = 500 N/m); :meth:`average` before it makes the frozen estimate
+    the mean of h_c^m over the time in between instead.
     The caller (``host.controller.tick.ControlTick``) adds M_c⁻¹ h_ff to the desired
     acceleration that (20) feeds forward as M_c v̇_c^d.
     """
@@ -241,6 +245,8 @@ class LoadCompensation:
         self.w = 0.0
         self.armed = False
         self.frozen = False
+        self._sum: np.ndarray | None = None  # h_c^m summed since average() (None: not asked)
+        self._n = 0
 
     def arm(self) -> None:
         self.armed = True
@@ -249,8 +255,17 @@ class LoadCompensation:
         """Fade the feed-forward out (the estimate goes on with ``track_unarmed``)."""
         self.armed = False
 
+    def average(self) -> None:
+        """Average h_c^m from now on: :meth:`freeze` then holds that mean, not the low-pass's
+        last value."""
+        self._sum, self._n = np.zeros(6), 0
+
     def freeze(self) -> None:
-        """Hold the current estimate from now on."""
+        """Hold the estimate from now on: the mean since :meth:`average` when it was asked
+        (and has samples), else the low-pass's current value."""
+        if self._sum is not None and self._n > 0:
+            self.h = self._sum / self._n
+        self._sum = None
         self.frozen = True
 
     @property
@@ -262,8 +277,12 @@ class LoadCompensation:
         """One period: update the estimate from h_c^m (6,) [N; N m]; returns h_ff (6,) or None
         while it is not (yet) applied."""
         if (self.armed or self.track_unarmed) and not self.frozen:
+            h_c_m = np.asarray(h_c_m, dtype=float)
             a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * dt)
-            self.h = self.h + a * (np.asarray(h_c_m, dtype=float) - self.h)
+            self.h = self.h + a * (h_c_m - self.h)
+            if self._sum is not None:
+                self._sum += h_c_m
+                self._n += 1
         target = 1.0 if self.armed else 0.0
         step = dt / self.ramp_s if self.ramp_s > 0 else 1.0
         self.w = min(target, self.w + step) if self.w < target else max(target, self.w - step)

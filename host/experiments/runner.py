@@ -27,7 +27,8 @@ Phases (t = sim time; t = 0 is the start of the paper's window):
      here on every control period is recorded (the whole run);
   4. prelude (outside the paper's window): a minimum-jerk cooperative move to the profile's
      start (lift by ``lift`` and, for (i), −A_y along y so that the y stroke is centred on the
-     workspace), the load compensation armed; settle, freeze the load estimate, settle;
+     workspace), the load compensation armed; settle (the load averaged), freeze the load
+     estimate at that mean, settle;
   5. the paper's window: (i) v_c^d = a sin(2π f t), a = [0, .07, .07] m/s,
      f = [0, 1/16, 1/8] Hz for 16 s; (ii) ω_z^d = −0.07 sin(2π t / 6) rad/s for 12 s (two
      periods; the first period's mean is reported too).
@@ -376,6 +377,8 @@ def _prelude(run: _Run, delta_p: np.ndarray) -> None:
         while run.obs.t - t1 < hold:
             run.tick(v_c_d=np.zeros(6))
     t1 = run.obs.t
+    if run.load is not None:
+        run.load.average()  # identified as the mean over the settle (LoadCompensation)
     while run.obs.t - t1 < cfg.settle:
         run.tick(v_c_d=np.zeros(6))
     if run.load is not None:

@@ -72,6 +72,33 @@ def test_load_compensation_identifies_holds_and_fades() -> None:
     np.testing.assert_allclose(h, -load, atol=1e-3)
 
 
+def test_a_frozen_average_keeps_less_noise_than_the_frozen_low_pass() -> None:
+    """The estimate frozen after ``average()`` is the mean of h_c^m since then: with 1 N of
+    white noise on a 4.9 N load, its error over 20 seeds is a few times smaller than the
+    2 Hz low-pass's last sample (the 0.2 N of y offset that cost (i) N = 6 its mean goal)."""
+    load = np.array([0.0, 0.0, -4.9, 0.0, 0.0, 0.0])
+    err_lp, err_avg = [], []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        noise = rng.normal(0.0, 1.0, (6000, 6))
+        out = []
+        for use_average in (False, True):
+            lc = LoadCompensation(cutoff_hz=2.0, ramp_s=0.1)
+            lc.arm()
+            for k in range(6000):
+                if use_average and k == 3000:
+                    lc.average()  # the last 3 s
+                lc.step(load + noise[k], 1e-3)
+            lc.freeze()
+            out.append(lc.step(np.zeros(6), 1e-3))
+            np.testing.assert_allclose(lc.step(load * 5, 1e-3), out[-1])  # held
+        err_lp.append(np.abs(out[0] + load).max())
+        err_avg.append(np.abs(out[1] + load).max())
+        # the mean itself, computed apart
+        np.testing.assert_allclose(out[1], -(load + noise[3000:].mean(axis=0)), atol=1e-12)
+    assert np.mean(err_avg) < 0.3 * np.mean(err_lp), (np.mean(err_avg), np.mean(err_lp))
+
+
 @pytest.mark.parametrize("n", [2, 3, 4, 6, 8])
 def test_preload_gives_every_pad_the_squeeze_and_no_moment(n: int) -> None:
     th = np.pi / 2 + 2 * np.pi * np.arange(n) / n
