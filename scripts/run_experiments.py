@@ -452,6 +452,16 @@ experiments and the teleoperation session use:
   model learns (see the robustness table).
 - **κ_r = 50 N m/rad** (in `Gains`: the session's as well): it holds the pads' orientations
   against a heavy object's lift-off (2 kg, (ii), N = 2: target 0.052 → 0.016 rad).
+- **The load estimate frozen at its mean** (`host.controller.grasp.LoadCompensation.average`,
+  used by (i) and (ii); the session does not freeze it): the estimate is frozen 3 s before the
+  window at the mean of the measured load over the 3 s settle before the freeze, not at the
+  2 Hz low-pass's last sample. That sample kept about 0.2 N of the wrist sensors' noise as a
+  constant force, which moved the held object 0.4 mm at N = 6 (k_c = 500 N/m) in the 3 s
+  before the window; the integral, scheduled to ≈ 280 N/(m s) there and pushing against the
+  joints' dry friction, had not removed it when the window began, and the window's mean
+  error measured it: (i) N = 6 seed 0 mean y −2.58e-5 m/s (goal 2.3e-5) before, 1.5e-6
+  after; N = 8 seed 3 1.9e-5 (short of the margin) before, −2.4e-6 after. The mean's noise
+  is about a third of the low-pass's (tests/controller/test_grasp.py).
 - **The procedure**: 3 s settles and a slow first 5 mm of lift. Not a controller change; the
   paper's window is unchanged.
 - **A squeeze adapted to the load was not what it took**: 25 N per pad instead of 15 N (a
@@ -465,16 +475,15 @@ experiments and the teleoperation session use:
 
 NOTES_LARGE_N = """## What limits N = 6 and 8
 
-- **(i) at N = 8 over seeds, and N = 6 seed 3 (this regeneration).** Seed 0 passes (i) at
-  every N, but at N = 8 seeds 1–4 miss the peak goal in z, on v_c and on the object alike:
-  8.3e-3 … 9.9e-3 m/s against 4.4e-3 (the spike in the last second of the motion alone
-  reaches 7.5e-3 … 9.1e-3), seeds 2 and 3 narrowly the peak in y (5.5e-3 against 5.2e-3),
-  and seeds 3 and 4 the mean goals as well (seed 3: mean y 2.7e-4 m/s against 2.3e-5);
-  at N = 6 seed 3 misses the mean y goal (−3.1e-5 m/s on v_c,
-  −3.2e-5 on the object, against 2.3e-5). They are reported as measured (the spread table,
-  the margins); what makes these seeds' sensor noise and biases cost (i) so much at N = 8 was
-  not investigated in this regeneration, and the seed-0 figure of (i) N = 8 is not
-  representative of the other seeds.
+- **(i) at N = 6 and 8 over seeds.** With the fixed integral gain (i) at N = 8 seeds 1–4
+  missed the peak goal in z (8.3e-3 … 9.9e-3 m/s against 4.4e-3) and N = 6 seed 3 the mean y
+  goal (−3.1e-5 m/s against 2.3e-5): the gain was above the Routh bound of the team's inertia
+  at N = 8, and the loop's slow pair grew through the window. With the gain scheduled with
+  the inertia N = 8 passed, but N = 6 seed 0 then missed the mean y goal narrowly (−2.58e-5
+  m/s on v_c, −2.65e-5 on the object): the frozen load estimate's noise (the controller
+  additions, above). With the estimate frozen at its mean every seed 0–4 at N = 6 and 8
+  meets every goal of (i), on v_c and on the object, with the 30 % margin (the margins
+  table; the closest is the mean y error at N = 8, 0.64 of its bound).
 - **(ii): the squeeze per pad.** With 15 N on every pad (the two-arm grasp's squeeze), (ii)
   misses its goals from N = 6 on and the team turns at about half the commanded rate at
   N = 8 (seed 0: mean −2.55e-3 rad/s, peak 0.0348 rad/s); the lag grows with N F. Measured
@@ -487,8 +496,7 @@ NOTES_LARGE_N = """## What limits N = 6 and 8
   what the turn fights, and the experiments share the two-arm grasp's 30 N among the N pads
   (30/N N each, `ExperimentConfig.squeeze_per_pad`), which keeps the grip's margin on the
   0.5 kg object (N μ F = 30 N against 4.9 N) and meets (ii)'s goals at N = 6 and 8 with
-  every seed run (at N = 8 with less than the 30 % margin on the object for some seeds: the
-  margins table). A heavier
+  every seed run, with the 30 % margin (the margins table). A heavier
   object needs more (the 4 kg robustness run sets 15 N per pad; the heavy-object table uses
   the default and shows where it stops).
 - **The object for N ≥ 5 is a cylinder.** Six or eight pads on a circle meet a box's four
@@ -513,10 +521,11 @@ NOTES_LARGE_N = """## What limits N = 6 and 8
   part of the friction the model does not know was what stopped them (with the model exact,
   (ii) N = 4 peaked at 0.0036). With the integral action, the gate and the online
   identification (above) all four meet their goals, on v_c and on the object (the robustness
-  table gives each run's worst ratio to its bound; in this regeneration (ii) N = 4 comes
-  closest, 0.72 on the object's peak ω, inside the goal but short of the 30 % margin).
-  Without the compensation (the robustness table's row) (ii) N = 2 misses its goals: the peak
-  ω on v_c, the mean and the peak on the object.
+  table gives each run's worst ratio to its bound; (i) N = 4 comes closest, its mean y error
+  2.2e-5 m/s on v_c, 0.96 of the goal, 0.90 on the object: inside the goal, short of the
+  30 % margin). Without the compensation (the robustness table's row) (i) N = 2 misses the
+  mean y goal (−4.3e-5 m/s) and (ii) N = 2 its peak ω on v_c and the mean and the peak on
+  the object (0.050, −1.1e-3 and 0.060 rad/s).
 - **Heavy objects at N = 2.** Two point contacts hold the object about the line through
   them only by their torsional friction (3e-3 m × 15 N ≈ 0.045 N m per pad) and the pads'
   orientations only by κ_r: at 2 kg the lift-off pitched the pads against each other and the
@@ -1108,8 +1117,8 @@ def write_markdown(out: Path, results: dict, robots: list[int], spread: dict,
     L.append(NOTES_LARGE_N)
     L.append("## Where we differ from the paper\n")
     L.append(
-        "- Our window spikes are smaller than the paper's at seed 0 (not so for (i) at N = 8 "
-        "with seeds 1–4, see \"What limits N = 6 and 8\"): on the real robots the object's "
+        "- Our window spikes are smaller than the paper's, at every N and seed run: on the "
+        "real robots the object's "
         "dynamics and the joint-torque based wrench estimate act on the impedance; here the "
         "pads are nearly rigid and the controller's model is MuJoCo's own. The whole-run "
         "figures include the lift-off, where the object's weight is taken on; that interval "
