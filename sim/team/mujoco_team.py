@@ -136,6 +136,12 @@ class MujocoTeam:
         self._blk_c = self._dof[:, None, :]  # (N, 1, 7)
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
+        # observe_arrays: every arm's full site Jacobian (N, 6, nv), each arm's rows written in
+        # place by mj_jacSite, its 7 columns then gathered for all arms in one indexing
+        self._jac_all = np.zeros((self.n_robots, 6, m.nv))
+        self._jac_rows = (np.arange(self.n_robots)[:, None, None], np.arange(6)[None, :, None],
+                          self._dof[:, None, :])
+        self._ee_ids = [int(e) for e in self._ee]
         self._M = np.zeros((m.nv, m.nv))
         self.clip_count = 0
         if int(m.opt.cone) != int(mujoco.mjtCone.mjCONE_ELLIPTIC):
@@ -175,13 +181,12 @@ class MujocoTeam:
         q = d.qpos[self._qadr]  # (N, 7) (fancy indexing copies)
         dq = d.qvel[self._dof]  # (N, 7)
         mujoco.mj_fullM(m, d, self._M)
-        J = np.empty((n, 6, 7))
         quat = np.empty((n, 4))
-        for i in range(n):
-            mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._ee[i])
-            J[i, :3] = self._jacp[:, self._dof[i]]
-            J[i, 3:] = self._jacr[:, self._dof[i]]
-            mujoco.mju_mat2Quat(quat[i], d.site_xmat[self._ee[i]])
+        jac, xmat = self._jac_all, d.site_xmat
+        for i, site in enumerate(self._ee_ids):
+            mujoco.mj_jacSite(m, d, jac[i, :3], jac[i, 3:], site)
+            mujoco.mju_mat2Quat(quat[i], xmat[site])
+        J = jac[self._jac_rows]  # (N, 6, 7): each arm's own joints' columns (a copy)
         Mq = self._M[self._blk_r, self._blk_c]  # (N, 7, 7)
         v = np.einsum("nij,nj->ni", J, dq)  # (N, 6)
         bias = d.qfrc_bias[self._dof]  # (N, 7)
