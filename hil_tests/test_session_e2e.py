@@ -98,7 +98,14 @@ def test_session_end_to_end_with_faults(tmp_path) -> None:
                for _, e in rec["/session/events"])
     after = [x for t, x in st if t > killed["t"] + 0.3]
     assert after and min(x["squeeze_mean"] for x in after) > 5.0
-    assert max(o["position"][2] for t, o in obj if t > killed["t"] + 0.3) - z0 > 0.03
+    # still held after the kill: off the table (a dropped box falls back to z0) and sagging
+    # less than 1 cm below where it was at the kill (measured: lifted 3.1-3.7 cm at the kill,
+    # 4.5-5 mm lower 0.3-1.2 s later; its peak, 3.5-4.3 cm, depends on when the squeeze
+    # settled and the lift began, so an absolute height after the kill is no criterion)
+    z_kill = next(o["position"][2] for t, o in obj if t >= killed["t"])
+    z_after = min(o["position"][2] for t, o in obj if t > killed["t"] + 0.3)
+    assert z_kill - z0 > 0.02 and z_after - z0 > 0.02 and z_after > z_kill - 0.01, (
+        z0, z_kill, z_after)
 
     # the felt force against the emulated fingers' ground truth, over the samples of the
     # FSR-based figure: every State of the thumb joined, the index's up to its kill (SIGKILL
