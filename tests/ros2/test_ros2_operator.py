@@ -29,7 +29,10 @@ def test_ros2_pose_publisher_drives_a_session(ros2, tmp_path) -> None:
     rec = tmp_path / "ros2op.mcap"
     run = subprocess.Popen(
         ros2.host_cmd("run", "--operator", "ros2:/lab/hand", "--thimbles", "none",
-                      "--duration", "4", "--no-progress", "--no-figures", "--json",
+                      # 6 s: the session's clock runs from its start, and the probe's
+                      # publisher may match seconds later (with 4 s one run recorded only
+                      # 1.2 s of the hand closing, 4.9 mm of the 5 mm asked below)
+                      "--duration", "6", "--no-progress", "--no-figures", "--json",
                       "--record", str(rec)),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ros2.env)
     try:
