@@ -28,10 +28,14 @@ NPM_VERSION ?= 9.2.0~ds1-1
 # tests/firmware/test_systemd_unit.py: `systemd-analyze verify` and `security`
 SYSTEMD_VERSION ?= 252.39-1~deb12u2
 
+# The venv's packages are installed by uv (its pin is in requirements.lock; pip installs that
+# one wheel first): the same exact pins as pip would install, in about 5 s instead of 35 s.
+UV := $(VENV)/bin/uv
 $(STAMP): requirements.lock pyproject.toml firmware/pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.lock
-	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e firmware -e .
+	$(PY) -m pip install --quiet --disable-pip-version-check "$$(grep -E '^uv==' requirements.lock)"
+	$(UV) pip install --quiet --python $(PY) -r requirements.lock
+	$(UV) pip install --quiet --python $(PY) --no-deps --no-build-isolation -e firmware -e .
 	touch $(STAMP)
 
 env: $(STAMP)
@@ -41,18 +45,13 @@ demo: $(STAMP)
 
 test-tools: sshd mcap-node browser systemd-analyze ros2-env
 
-# Two phases (conftest.py): every test but the real-time ones on 2 xdist workers, then the
-# real-time ones (`realtime` marker) one at a time, with nothing else beside them (beside a
-# host session, the device services' tests and the flood test missed their bounds now and
-# then on this 2-core machine). Both phases always run; the target fails if either failed.
-PYTEST_WORKERS ?= 2
+# One run on 3 xdist workers (conftest.py): the real-time tests (`realtime` marker) one at a
+# time on one worker at the normal scheduling policy, every other test on the others under
+# SCHED_IDLE, so that it only gets the CPU the real-time ones leave idle.
+PYTEST_WORKERS ?= 3
 test: $(STAMP) test-tools
-	@rc=0; \
-	echo "== make test, phase 1 of 2: the suite but its real-time tests, $(PYTEST_WORKERS) workers"; \
-	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup -m "not realtime" --durations=15 || rc=$$?; \
-	echo "== make test, phase 2 of 2: the real-time tests, one at a time"; \
-	$(PY) -m pytest -n 1 -m "realtime and not soak" --durations=15 || rc=$$?; \
-	exit $$rc
+	THIMBLE_TEST_REST_IDLE=1 $(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup \
+	  --no-loadscope-reorder -m "not soak" --durations=15
 
 # The soak: hil_tests/test_soak.py (marker `soak`, left out of `make test` for its length)
 # with a steady window of SOAK_S seconds; `.ci/run` runs it after `make test`.
@@ -95,10 +94,9 @@ mcap-node: $(MCAP_NODE_STAMP)
 # has no rclpy; tests/ros2 use it. Only `make test` and `make ros2-env` install it.
 ROS2_VENV := .venv-ros2
 ROS2_STAMP := $(ROS2_VENV)/.installed
-$(ROS2_STAMP): requirements-ros2.lock
+$(ROS2_STAMP): requirements-ros2.lock | $(STAMP)
 	test -x $(ROS2_VENV)/bin/python || $(PYTHON) -m venv $(ROS2_VENV)
-	$(ROS2_VENV)/bin/python -m pip install --quiet --disable-pip-version-check --no-deps \
-	  -r requirements-ros2.lock
+	$(UV) pip install --quiet --python $(ROS2_VENV)/bin/python --no-deps -r requirements-ros2.lock
 	touch $(ROS2_STAMP)
 
 ros2-env: $(ROS2_STAMP)

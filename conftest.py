@@ -3,20 +3,26 @@
 - **Real-time tests are never starved.** The tests listed here hold timing bounds that are
   requirements (SAFE within 100 ms, back within 2 s or 5 s, a watchdog fed every 0.2 s,
   memory per second over a soak, no State lost while the host keeps up with real time). They
-  get the ``realtime`` marker, and `make test` runs them in a phase of their own after the
-  parallel phase (``-m "not realtime"`` on 2 xdist workers), so nothing of the rest of the
-  suite runs beside them, and it runs them one at a time (one worker): those that start the
-  1 kHz host with its MuJoCo team (``REALTIME_HOST``, about one core each) and the light ones
-  (``REALTIME_DEVICE``: device services at 100 Hz and the test's own host link) alike, since
-  beside a host session the light ones and the flood test missed their bounds now and then
-  on this 2-core machine. (The groups still keep them apart under ``-n 2``.)
+  get the ``realtime`` marker and form one xdist group (``realtime``), so they run one at a
+  time on one worker: those that start the 1 kHz host with its MuJoCo team
+  (``REALTIME_HOST``, about one core each) and the light ones (``REALTIME_DEVICE``: device
+  services at 100 Hz and the test's own host link) alike, since beside a host session the
+  light ones and the flood test missed their bounds now and then on this 2-core machine.
+- **The rest runs beside them only on the CPU they leave.** Under `make test`
+  (``THIMBLE_TEST_REST_IDLE=1``, 3 workers) the real-time group is handed out first, and a
+  worker runs every other test under the Linux ``SCHED_IDLE`` policy, which every process
+  that test starts inherits: whenever a real-time test's process (the host, a device
+  service, the test itself) wants a CPU it preempts them at once. The real-time tests keep
+  this machine as if they ran alone, and the rest of the suite fills its idle time (the
+  2-core machine has about one core idle beside a host session), instead of waiting for a
+  phase of its own. Without the variable every test runs at the normal policy.
 - **Shared set-up stays shared.** The modules in ``WHOLE_MODULES`` run whole on one worker.
+  The longest tests (``LONG_FIRST``) are handed out first after the real-time group.
 - **Under CI nothing skips for a missing tool or privilege.** With ``CI=true`` in the
   environment a skipped test fails the run and names what was missing, except the tests that
   need a real Pi (``MAY_SKIP``, by name, for the reasons given there). Outside CI a skip still
   prints its reason (``-ra``).
 """
-
 from __future__ import annotations
 
 import os
@@ -67,6 +73,13 @@ WHOLE_MODULES = (
     "hil_tests/test_security.py",
 )
 
+#: the longest of the other tests (20-50 s each, measured), by node-id prefix: handed out
+#: right after the real-time group, so that no worker starts one when the rest is nearly done
+LONG_FIRST = (
+    "tests/test_live_view.py",
+    "hil_tests/test_deploy_ssh.py",
+)
+
 #: the only tests that may skip under CI=true: they need a real Pi (THIMBLE_HIL=pi, or the
 #: buses of one), by node-id prefix, with the reason their skip gives
 MAY_SKIP: dict[str, str] = {
@@ -80,6 +93,8 @@ MAY_SKIP: dict[str, str] = {
 }
 
 CI = os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+#: `make test` sets it: every test but the real-time ones runs under SCHED_IDLE (module doc)
+REST_IDLE = os.environ.get("THIMBLE_TEST_REST_IDLE", "").strip() == "1"
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -97,15 +112,50 @@ def _matches(nodeid: str, prefix: str) -> bool:
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` selects by marker
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
-        if any(_matches(item.nodeid, p) for p in REALTIME_HOST):
+        if any(_matches(item.nodeid, p) for p in (*REALTIME_HOST, *REALTIME_DEVICE)):
             item.add_marker(pytest.mark.realtime)
-            item.add_marker(pytest.mark.xdist_group(name="realtime-host"))
-        elif any(_matches(item.nodeid, p) for p in REALTIME_DEVICE):
-            item.add_marker(pytest.mark.realtime)
-            item.add_marker(pytest.mark.xdist_group(name="realtime-device"))
+        # (the first xdist_group mark an item gets is the one xdist reads)
+        if item.get_closest_marker("realtime") is not None:
+            item.add_marker(pytest.mark.xdist_group(name="realtime"))
         module = item.nodeid.split("::")[0]
         if module in WHOLE_MODULES:
             item.add_marker(pytest.mark.xdist_group(name=module))
+    items.sort(key=_order)
+
+
+def _order(item: pytest.Item) -> int:
+    """The real-time group first, then ``LONG_FIRST``, then the rest (a stable sort: each
+    part in the collection's order, the same on every worker; `make test` passes
+    ``--no-loadscope-reorder`` so that xdist keeps it)."""
+    if item.get_closest_marker("realtime") is not None:
+        return 0
+    return 1 + next((i for i, p in enumerate(LONG_FIRST) if _matches(item.nodeid, p)),
+                    len(LONG_FIRST))
+
+
+_idle = {"now": False, "warned": False}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Under ``REST_IDLE``: a real-time test at the normal policy, any other at SCHED_IDLE
+    (this thread, and what it starts from now on)."""
+    if not REST_IDLE or not hasattr(os, "sched_setscheduler"):
+        return
+    realtime = item.get_closest_marker("realtime") is not None
+    if realtime == (not _idle["now"]):
+        return
+    policy = os.SCHED_OTHER if realtime else os.SCHED_IDLE
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(0))
+    except PermissionError:  # leaving SCHED_IDLE needs root (or RLIMIT_NICE): said once
+        if not _idle["warned"]:
+            _idle["warned"] = True
+            item.warn(pytest.PytestWarning(
+                "a real-time test after other tests on this worker runs under SCHED_IDLE "
+                "(returning to the normal policy needs root): its timing may suffer"))
+        return
+    _idle["now"] = not realtime
 
 
 def skip_allowed(nodeid: str, reason: str) -> bool:

@@ -581,15 +581,18 @@ class HostRun:
 
 @pytest.fixture
 def host_run_factory(tmp_path: Path) -> Iterator[Callable[..., HostRun]]:
-    """start(team or endpoints, duration=S, record=True, mode=None, extra=[]) → HostRun.
+    """start(team or endpoints, duration=S, record=True, mode=None, phases=None, extra=[])
+    → HostRun.
 
     The host connects to the given endpoints (``--connect``) with the team's thimble ids and
-    prefix; every run is stopped (SIGTERM, then SIGKILL) at the end."""
+    prefix; ``phases`` is its ``--phases`` (SHORT_PLAN unless given; None: the default plan);
+    every run is stopped (SIGTERM, then SIGKILL) at the end."""
     runs: list[HostRun] = []
 
     def start(team: list[Thimble], *, connect: list[str] | None = None,
               duration: float | None = None, record: bool = True, mode: str | None = None,
-              prefix: str = TEAM_PREFIX, extra: tuple[str, ...] = ()) -> HostRun:
+              prefix: str = TEAM_PREFIX, phases: str | None = SHORT_PLAN,
+              extra: tuple[str, ...] = ()) -> HostRun:
         k = len(runs)
         rec = tmp_path / f"run{k}.mcap" if record else None
         eps = connect if connect is not None else [t.endpoint for t in team]
@@ -601,6 +604,8 @@ def host_run_factory(tmp_path: Path) -> Iterator[Callable[..., HostRun]]:
             cmd += ["--mode", mode]
         if duration is not None:
             cmd += ["--duration", str(duration)]
+        if phases is not None:
+            cmd += ["--phases", phases]
         # the tests judge the recording themselves (HostRun.metrics): no figures drawn
         cmd += ["--record", str(rec), "--no-figures"] if rec is not None else ["--no-record"]
         cmd += list(extra)
@@ -713,7 +718,12 @@ def state_within_limits(st: State, tilt_max: float = 0.5235987755982988,
             and -1e-9 <= st.d <= d_max + 1e-9 and pulses_within(st.pulses_us))
 
 
+#: the plan of the HIL host runs (`thimble-host run --phases`): the default pick and place
+#: with shorter phases, 8.5 s instead of 13.5 s (approach and close: the grasp still settles)
+SHORT_PLAN = "approach=0.5,close=2.5,lift=1.5,carry=2,place=1.5,open=0.5"
+
 #: the scripted pick and place as docs/session.md states it: lift 8 cm, carry (+10, +5) cm
+#: (the same distances in any phase durations)
 PLANNED_LIFT_M = 0.08
 PLANNED_CARRY_M = (0.10, 0.05, 0.0)
 
@@ -746,4 +756,4 @@ def hil() -> Any:
         on_pi=ON_PI, prefix=TEAM_PREFIX, pi_skip=pi_skip, pulses_within=pulses_within,
         state_within_limits=state_within_limits, StatusWatch=StatusWatch,
         watchdog_s=TEAM_WATCHDOG_S, safe_ramp_s=TEAM_SAFE_RAMP_S, object_outcome=object_outcome,
-        planned_lift_m=PLANNED_LIFT_M)
+        planned_lift_m=PLANNED_LIFT_M, short_plan=SHORT_PLAN)

@@ -20,7 +20,7 @@ def test_an_operator_asking_more_than_can_be_rendered_is_saturated_not_run_away(
     # 30 N of squeeze would need 4.7 N at the fingertips: the thimbles render at most
     # 0.85 × 4 N = 3.4 N (σ_max ≈ 21.7 N); the squeeze must stay within σ_max + 10 %
     res = run_pick_and_place(PickPlaceConfig(
-        2, tmp_path, seed=3, stem="sat", finger_stiffness=1000.0,
+        2, tmp_path, seed=3, stem="sat", finger_stiffness=1000.0, figures=False,
         operator_params={"durations": SHORT, "target_force_n": 30.0},
         session_overrides={"duration_s": 6.5}, services_dir=tmp_path / "devices"))
     m, summary = res.metrics, res.summary
@@ -52,6 +52,7 @@ def test_open_loop_pose_rendering_on_a_stiff_finger_is_seen_and_said(tmp_path):
     # one: the metrics must see it and the summary say so
     res = run_pick_and_place(PickPlaceConfig(
         2, tmp_path, seed=4, stem="pose", finger_stiffness=2000.0, rendering="pose",
+        figures=False,
         # (the squeeze felt through open-loop rendering never settles near its target: the
         # lift waits 0.5 s for it, not the default 4 s, so the 6.5 s run still manipulates)
         operator_params={"durations": SHORT, "settle_max_s": 0.5},

@@ -71,7 +71,7 @@ def test_router_killed_and_restarted_data_flows_again_within_5s(
     team = team_factory(mode="client", connect=(rep,))
     pids = {t.name: t.service.proc.pid for t in team}
     obs = observer_factory([rep], mode="client")
-    run = host_run_factory(team, connect=[rep], mode="client", duration=14.0)
+    run = host_run_factory(team, connect=[rep], mode="client", duration=10.0)
     _wait_grasp(obs, team, run)
     time.sleep(0.5)
     t_kill = router.kill()
@@ -117,7 +117,9 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
     team = team_factory()
     hport = free_port_factory()
     stats_path = tmp_path / "faultlink.json"
-    blackout = (7.0, 2.0)  # [s] after the host's first command: while the team carries
+    # [s] after the host's first command: while the team carries (a 3 s carry from about 4.5 s
+    # in: the close waits for the squeeze to settle)
+    blackout = (5.0, 2.0)
     argv = ["host.ops.faultlink", "--listen", f"tcp/127.0.0.1:{hport}", "--prefix", hil.prefix,
             "--delay-ms", "20", "--jitter-ms", "5", "--loss", "0.05", "--reorder", "0.05",
             "--duplicate", "0.02", "--blackout", f"{blackout[0]}:{blackout[1]}",
@@ -132,7 +134,8 @@ def test_fault_link_no_drop_limits_kept_safe_in_blackout(
     base = {}
     for t in team:
         base[t.device_id] = obs.wait_for(t.device_id, lambda s: True, timeout=30.0)[1]
-    run = host_run_factory(team, connect=[f"tcp/127.0.0.1:{hport}"])
+    run = host_run_factory(team, connect=[f"tcp/127.0.0.1:{hport}"],
+                           phases=hil.short_plan.replace("carry=2", "carry=3"))
     try:
         summary = run.wait(timeout=150.0)
     finally:

@@ -26,8 +26,11 @@ from host.operators.scripted import PhaseDurations
 from host.recording.recorder import read_recording
 
 DROPOUT = (4.0, 4.4)  # operator samples stop [s, session time]
-KILL_AT = 4.8  # the index device is killed [s, session time]
-END = 6.0  # [s]
+#: the index device is killed once the box is this high and the dropout is over, or at the
+#: latest time [m; s, session time]: the lift starts when the squeeze has settled, 3.1-3.7 cm
+#: up at 4.8 s in most runs, 1.7 cm once on a busy machine
+KILL_LIFTED_M, KILL_EARLIEST, KILL_LATEST = 0.03, 4.8, 5.3
+END = 6.5  # [s]
 
 
 @pytest.mark.timeout(120)
@@ -35,17 +38,21 @@ def test_session_end_to_end_with_faults(tmp_path) -> None:
     killed: dict[str, float] = {}
 
     def during(sess, services) -> None:
-        # kill the index thimble's process (SIGKILL: no goodbye) once session time passes KILL_AT
+        # kill the index thimble's process (SIGKILL: no goodbye) once the box is lifted (its
+        # height read from the team, as a test may: ground truth, not the controller's)
         deadline = time.monotonic() + 60.0
+        z0 = None
         while time.monotonic() < deadline and not sess.summary:
-            if sess.t >= KILL_AT:
+            z = float(sess.team.object_pose()[0][2])
+            z0 = z if z0 is None else z0
+            if sess.t >= KILL_LATEST or (sess.t >= KILL_EARLIEST and z - z0 >= KILL_LIFTED_M):
                 killed["t"] = float(sess.t)
                 killed["code"] = services.kill_one("index")
                 return
             time.sleep(0.01)
 
     res = run_pick_and_place(PickPlaceConfig(
-        2, tmp_path, seed=1, stem="e2e",
+        2, tmp_path, seed=1, stem="e2e", figures=False,
         operator_params={"durations": PhaseDurations(approach=0.3, close=2.5, lift=1.2,
                                                      carry=3.0, place=1.0, open=1.0)},
         session_overrides={"duration_s": END}, services_dir=tmp_path / "devices"),

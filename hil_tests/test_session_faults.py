@@ -55,7 +55,7 @@ def test_a_stopped_then_killed_recorder_costs_control_nothing_and_fails_the_run(
         team_factory, host_run_factory, observer_factory) -> None:
     team = team_factory()
     obs = observer_factory([t.endpoint for t in team])
-    run = host_run_factory(team, duration=11.0)
+    run = host_run_factory(team, duration=8.0)
     recorder = _recorder_of(run.proc.pid)
     for th in team:  # mid-grasp: every thimble presses
         obs.wait_for(th.device_id, lambda s: s.mode == Mode.ACTIVE and s.d > PRESSING_M,
@@ -145,7 +145,7 @@ def test_a_hung_loop_lets_the_thimbles_go_safe_within_150ms_and_the_summary_coun
         return hang["op"]
 
     res = run_pick_and_place(PickPlaceConfig(
-        2, tmp_path, seed=2, stem="hang", services_dir=tmp_path / "devices",
+        2, tmp_path, seed=2, stem="hang", services_dir=tmp_path / "devices", figures=False,
         operator_params={"durations": PhaseDurations(approach=0.3, close=2.5, lift=1.2,
                                                      carry=1.5, place=0.8, open=0.8)},
         session_overrides={"duration_s": 6.0}), PickPlaceHooks(operator_wrapper=wrap))

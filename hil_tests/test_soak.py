@@ -58,7 +58,7 @@ def test_soak_memory_flat_no_message_lost(team_factory, host_run_factory, observ
                                           hil, record_property) -> None:
     team = team_factory()
     obs = observer_factory([t.endpoint for t in team])
-    run = host_run_factory(team, duration=SOAK_S, record=False)
+    run = host_run_factory(team, duration=SOAK_S, record=False, phases=None)
     procs = {"host": psutil.Process(run.proc.pid)}
     for t in team:
         if t.emulated:

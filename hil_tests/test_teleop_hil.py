@@ -52,7 +52,7 @@ def wait_grasp(obs, team, run, timeout: float = 60.0) -> float:
 def test_pick_and_place_end_to_end(team_factory, host_run_factory, hil,
                                    record_property) -> None:
     team = team_factory()
-    run = host_run_factory(team)  # the whole scripted pick and place (13.5 s + settle)
+    run = host_run_factory(team)  # the whole scripted pick and place (SHORT_PLAN)
     summary = run.wait(timeout=150.0)
     m, rec = run.metrics()
     obj = hil.object_outcome(rec)  # the box's own track against the documented plan
@@ -63,7 +63,8 @@ def test_pick_and_place_end_to_end(team_factory, host_run_factory, hil,
                "feedback_lost": summary["feedback_lost"]}
     print("e2e:", figures)
     record_property("e2e", figures)
-    assert summary["thimble_commands_sent"] > 2000
+    # both thimbles commanded at 100 Hz through the session (1900 sent in a 9.7 s run)
+    assert summary["thimble_commands_sent"] > 0.8 * 2 * 100 * summary["t_end_s"], summary
     for name, th in summary["thimbles"].items():
         assert th["ever_received"] and th["states_received"] > 1000, (name, th)
     assert m["object_dropped"] is False, figures  # judged (None: not judged) and not dropped
@@ -107,7 +108,8 @@ def test_host_sigkill_every_device_safe_within_100ms(team_factory, host_run_fact
         assert first_safe.reason == ModeReason.WATCHDOG, first_safe
         assert all(st.mode == Mode.SAFE for st in after if st.t_device >= at_rest.t_device)
         # the rule's 100 ms; expected ≈ 80 ms (watchdog 50 + ramp 20 + one 10 ms period), so
-        # ~20 ms of margin: this test runs in `make test`'s real-time phase, alone
+        # ~20 ms of margin: this test runs in `make test`'s real-time group, which nothing else
+        # preempts (conftest.py)
         assert f["safe_ms"] <= 100.0, (th.name, f)
         assert f["safe_pose_ms"] <= 100.0, (th.name, f)
         if th.emulated:  # and the emulated platform physically back at rest soon after
@@ -142,7 +144,7 @@ def test_device_killed_host_keeps_grasp_and_feedback_back_within_2s(
     if not victim.emulated:
         pytest.skip("THIMBLE_HIL=pi: the index thimble is not emulated")
     obs = observer_factory([t.endpoint for t in team])
-    run = host_run_factory(team, duration=13.0)
+    run = host_run_factory(team, duration=8.5)
     wait_grasp(obs, team, run)
     time.sleep(0.8)
     t_kill = victim.service.kill()

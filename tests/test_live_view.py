@@ -115,8 +115,11 @@ def _ocr(path: Path) -> str:
     big = path.with_name("ocr.png")
     im = ImageOps.invert(Image.open(path).convert("L"))
     im.resize((im.width * 2, im.height * 2), Image.LANCZOS).save(big)
-    r = subprocess.run([TESSERACT, str(big), "-"], capture_output=True, text=True, timeout=60,
-                       check=False)
+    try:  # (under `make test` this test gets only the CPU the real-time tests leave idle)
+        r = subprocess.run([TESSERACT, str(big), "-"], capture_output=True, text=True,
+                           timeout=120, check=False)
+    except subprocess.TimeoutExpired:
+        return ""  # not read this time: the caller takes another screenshot
     return r.stdout
 
 

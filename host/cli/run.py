@@ -3,7 +3,8 @@
     thimble-host run [--robots N] [--team mujoco]
                      [--operator scripted|keyboard|replay:PATH|qualisys:HOST|zenoh]
                      [--thimbles thumb=1,index=2 | none] [--emulated-thimbles]
-                     [--duration S] [--hold S] [--record PATH] [--realtime | --no-realtime]
+                     [--duration S] [--hold S] [--phases NAME=S,...] [--record PATH]
+                     [--realtime | --no-realtime]
                      [--ros2 [--ros-domain-id ID]]
                      [--mode ... --connect ENDPOINT --listen ENDPOINT --zenoh-config FILE]
 
@@ -67,6 +68,7 @@ from host.operators.base import (
     OperatorSource,
     SteppedSource,
 )
+from host.operators.scripted import PHASES, PhaseDurations
 from host.recording.recorder import read_recording
 from host.ros2.options import add_ros2_arguments, check_domain, tap_factory
 from host.session.config import SessionConfig
@@ -105,6 +107,11 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--hold", type=float, default=0.0, metavar="S",
                    help="(--operator scripted) hold the lifted object still, squeezing, S "
                    "seconds longer at the top of the lift before carrying it (default 0)")
+    p.add_argument("--phases", default=None, metavar="NAME=S,...",
+                   help="(--operator scripted) the plan's phase durations [s], any of "
+                   + ", ".join(PHASES) + " (default "
+                   + ",".join(f"{n}={d:g}" for n, d in zip(PHASES, PhaseDurations().as_tuple(),
+                                                            strict=True)) + ")")
     p.add_argument("--record", type=Path, default=None, metavar="PATH",
                    help="MCAP recording (default out/run-<timestamp>.mcap)")
     p.add_argument("--no-record", action="store_true", help="do not record")
@@ -217,9 +224,37 @@ def _check_run_args(args: argparse.Namespace) -> tuple[list[tuple[str, int]], li
             raise ConfigError("--hold", hold, "with --operator scripted only (the hold is the "
                               "scripted operator's)")
         op_spec = dataclasses.replace(op_spec, overrides={**op_spec.overrides, "hold_s": hold})
+    if args.phases is not None:
+        if not isinstance(op_spec, ScriptedSpec):
+            raise ConfigError("--phases", args.phases, "with --operator scripted only (the "
+                              "phases are the scripted operator's plan)")
+        op_spec = dataclasses.replace(op_spec, overrides={
+            **op_spec.overrides, "durations": parse_phases(args.phases)})
     specs = [ThimbleSpec(n, i, seed=args.seed * 10 + i, finger_stiffness_n_m=stiff)
              for n, i in thimbles]
     return thimbles, specs, op_spec
+
+
+#: the longest phase ``--phases`` takes [s]
+MAX_PHASE_S = 60.0
+
+
+def parse_phases(text: str) -> PhaseDurations:
+    """``approach=0.5,close=2.5`` → the default plan with those phases' durations [s]."""
+    allowed = (f"NAME=S,... with NAME one of {', '.join(PHASES)} and S in "
+               f"(0, {MAX_PHASE_S:g}] s, e.g. approach=0.5,carry=2")
+    got: dict[str, float] = {}
+    for part in text.split(","):
+        name, sep, value = part.strip().partition("=")
+        try:
+            seconds = float(value)
+        except ValueError:
+            raise ConfigError("--phases", text, allowed) from None
+        if (not sep or name not in PHASES or name in got or not math.isfinite(seconds)
+                or not 0.0 < seconds <= MAX_PHASE_S):
+            raise ConfigError("--phases", text, allowed)
+        got[name] = seconds
+    return dataclasses.replace(PhaseDurations(), **got)
 
 
 def _connect_thimbles(zs: zenoh.Session, zconf: zenoh.Config, args: argparse.Namespace,

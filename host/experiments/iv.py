@@ -84,6 +84,7 @@ class PickPlaceConfig:
     session_overrides: dict[str, Any] = field(default_factory=dict)  # SessionConfig fields
     services_dir: Path | None = None  # the device services' working directory
     hold_s: float = 0.0  # the scripted operator holds the lifted object this much longer [s]
+    figures: bool = True  # draw the velocity and force figures (False: the metrics alone)
 
 
 @dataclass(frozen=True)
@@ -191,7 +192,8 @@ def _metrics(cfg: PickPlaceConfig, stem: str, rec_path: Path, summary: dict[str,
     beside it, and the failures."""
     rec_data = read_recording(rec_path)
     m = session_report.report(rec_data, Path(cfg.out_dir), stem,
-                              title=f"Experiment (iv), N = {cfg.n_robots}", truth=truth)
+                              title=f"Experiment (iv), N = {cfg.n_robots}", truth=truth,
+                              figures=cfg.figures)
     m.update(pad_share(session_report.series(rec_data)))
     m["n_robots"] = cfg.n_robots
     m["seed"] = cfg.seed

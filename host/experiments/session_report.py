@@ -492,9 +492,11 @@ def _save(fig: Any, path: Path) -> Path:
 
 
 def report(rec: dict[str, list[tuple[float, dict]]], out_dir: Path, stem: str,
-           title: str = "", truth: Mapping[str, Any] | None = None) -> dict[str, Any]:
+           title: str = "", truth: Mapping[str, Any] | None = None,
+           figures: bool = True) -> dict[str, Any]:
     """Figures (PNG) and metrics (JSON) of a recording into out_dir; returns the metrics.
-    ``truth``: the emulated thimbles' truth files by name (None: none, a real device)."""
+    ``truth``: the emulated thimbles' truth files by name (None: none, a real device);
+    ``figures``: False draws none (the metrics' ``figures`` is then empty)."""
     s = series(rec)
     m = metrics(s, truth)
     m["goals"] = goal_check(m) if "velocity_error_min" in m else {}
@@ -502,8 +504,10 @@ def report(rec: dict[str, list[tuple[float, dict]]], out_dir: Path, stem: str,
     m["latency"] = latency_stages(rec)  # per stage of the haptic path, per thimble
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    fv = figure_velocity(s, out / f"{stem}_velocity.png", title and f"{title}: velocity")
-    ff = figure_force(s, out / f"{stem}_force.png", title and f"{title}: internal force")
-    m["figures"] = [str(fv), str(ff)]
+    m["figures"] = []
+    if figures:
+        fv = figure_velocity(s, out / f"{stem}_velocity.png", title and f"{title}: velocity")
+        ff = figure_force(s, out / f"{stem}_force.png", title and f"{title}: internal force")
+        m["figures"] = [str(fv), str(ff)]
     (out / f"{stem}.json").write_text(json.dumps(clean(m), indent=2) + "\n")
     return m

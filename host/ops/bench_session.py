@@ -39,7 +39,7 @@ def machine() -> dict[str, Any]:
 def _one(n: int, realtime: bool, duration: float | None, seed: int,
          out: Path, ros2: bool = False) -> dict[str, Any]:
     res = run_pick_and_place(PickPlaceConfig(
-        n_robots=n, out_dir=out, seed=seed, realtime=realtime,
+        n_robots=n, out_dir=out, seed=seed, realtime=realtime, figures=False,
         stem=f"n{n}_{'paced' if realtime else 'flat'}{'_ros2' if ros2 else ''}",
         session_overrides={"duration_s": duration} if duration else {}),
         PickPlaceHooks(tap=tap_factory(enabled=ros2)))

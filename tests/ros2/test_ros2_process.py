@@ -31,9 +31,11 @@ def test_a_stopped_node_never_blocks_the_caller(ros2, monkeypatch) -> None:
                 node.flush()
             worst = max(worst, time.perf_counter() - t0)
         fig = node.handover()
-        # a blocking write would hang here for as long as the node is stopped; 50 ms is a
-        # margin for a loaded 2-core machine (measured: well under 1 ms)
-        assert worst < 0.05, f"worst send/flush {worst * 1e3:.2f} ms"
+        # a blocking write would hang here for as long as the node is stopped: until the
+        # SIGCONT below, i.e. forever. Measured well under 1 ms alone; 97 ms once under `make
+        # test`, where this test only gets the CPU the real-time tests leave (conftest.py):
+        # 0.5 s still tells any block from that
+        assert worst < 0.5, f"worst send/flush {worst * 1e3:.2f} ms"
         assert fig["dropped"].get("team", 0) > 0 and fig["pending_bytes"] <= 256 * 1024, fig
         assert fig["sent"]["team"] + fig["dropped"]["team"] == 20000
     finally:
