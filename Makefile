@@ -45,13 +45,20 @@ demo: $(STAMP)
 
 test-tools: sshd mcap-node browser systemd-analyze ros2-env
 
-# One run on 3 xdist workers (conftest.py): the real-time tests (`realtime` marker) one at a
-# time on one worker at the normal scheduling policy, every other test on the others under
-# SCHED_IDLE, so that it only gets the CPU the real-time ones leave idle.
+# Two parts (conftest.py), on 3 xdist workers: first the live view's browser, which no
+# real-time test may run beside, with long tests beside it (`heavy` marker); then the
+# real-time tests (`realtime` marker) one at a time on one worker at the normal scheduling
+# policy, with every other test on the other workers under SCHED_IDLE, so that it only gets
+# the CPU the real-time ones leave idle. Both parts always run; the target fails if either did.
 PYTEST_WORKERS ?= 3
+PYTEST_ARGS := -n $(PYTEST_WORKERS) --dist loadgroup --no-loadscope-reorder --durations=10
 test: $(STAMP) test-tools
-	THIMBLE_TEST_REST_IDLE=1 $(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup \
-	  --no-loadscope-reorder -m "not soak" --durations=15
+	@rc=0; \
+	echo "== make test, part 1 of 2: the live view's browser, and long tests beside it"; \
+	$(PY) -m pytest $(PYTEST_ARGS) -m "heavy and not soak" || rc=$$?; \
+	echo "== make test, part 2 of 2: the real-time tests, the rest beside them at SCHED_IDLE"; \
+	THIMBLE_TEST_REST_IDLE=1 $(PY) -m pytest $(PYTEST_ARGS) -m "not heavy and not soak" || rc=$$?; \
+	exit $$rc
 
 # The soak: hil_tests/test_soak.py (marker `soak`, left out of `make test` for its length)
 # with a steady window of SOAK_S seconds; `.ci/run` runs it after `make test`.

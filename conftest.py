@@ -12,10 +12,18 @@
   (``THIMBLE_TEST_REST_IDLE=1``, 3 workers) the real-time group is handed out first, and a
   worker runs every other test under the Linux ``SCHED_IDLE`` policy, which every process
   that test starts inherits: whenever a real-time test's process (the host, a device
-  service, the test itself) wants a CPU it preempts them at once. The real-time tests keep
-  this machine as if they ran alone, and the rest of the suite fills its idle time (the
-  2-core machine has about one core idle beside a host session), instead of waiting for a
-  phase of its own. Without the variable every test runs at the normal policy.
+  service, the test itself) wants a CPU it preempts them at once, and the rest of the suite
+  fills the CPU the real-time tests leave idle (about one core of this 2-core machine beside a
+  host session) instead of waiting for a phase of its own. Without the variable every test
+  runs at the normal policy.
+- **The browser goes first, apart.** The scheduler cannot keep everything off the real-time
+  tests' CPU: beside the live view's headless browser at SCHED_IDLE a paced session's stages
+  cost 3.5× (measured: a 1 kHz tick's team stage 220 → 767 µs, real-time factor 1.00 →
+  0.42), while beside the deploy over SSH, the venv builds, mypy, the security and export
+  tests at SCHED_IDLE they stayed within the day's noise (real-time factor 0.99-1.00). The
+  tests in ``HEAVY`` (the live view, and long tests that fill the other workers meanwhile)
+  get the ``heavy`` marker; `make test` runs them first (``-m heavy``), then the real-time
+  group with the rest beside it.
 - **Shared set-up stays shared.** The modules in ``WHOLE_MODULES`` run whole on one worker.
   The longest tests (``LONG_FIRST``) are handed out first after the real-time group.
 - **Under CI nothing skips for a missing tool or privilege.** With ``CI=true`` in the
@@ -73,8 +81,19 @@ WHOLE_MODULES = (
     "hil_tests/test_security.py",
 )
 
-#: the longest of the other tests (20-50 s each, measured), by node-id prefix: handed out
-#: right after the real-time group, so that no worker starts one when the rest is nearly done
+#: part 1 of `make test` (module doc), by node-id prefix: the live view's browser, which no
+#: real-time test may run beside, and long tests that fill the other workers meanwhile (each
+#: measured harmless beside a paced session at SCHED_IDLE, as are all other tests)
+HEAVY = (
+    "tests/test_live_view.py",  # headless Chromium, Tesseract and a session: the reason
+    "tests/firmware/test_wheel.py",  # a clean venv built by pip
+    "tests/firmware/test_builder.py",
+    "tests/test_types.py",  # mypy over the three packages
+    "tests/ros2/test_export.py",  # ROS 2 bag and LeRobot export and their readers
+)
+
+#: the longest tests (20-50 s each, measured), by node-id prefix: handed out first among the
+#: others of their part, so that no worker starts one when the rest is nearly done
 LONG_FIRST = (
     "tests/test_live_view.py",
     "hil_tests/test_deploy_ssh.py",
@@ -102,6 +121,8 @@ def pytest_configure(config: pytest.Config) -> None:
         "markers", "realtime: holds a real-time bound; `make test` runs it alone (conftest.py)")
     config.addinivalue_line(
         "markers", "soak: a long run of the whole system; `make soak` runs it, `make test` not")
+    config.addinivalue_line(
+        "markers", "heavy: loads the whole machine; `make test` runs it first (conftest.py)")
 
 
 def _matches(nodeid: str, prefix: str) -> bool:
@@ -114,6 +135,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if any(_matches(item.nodeid, p) for p in (*REALTIME_HOST, *REALTIME_DEVICE)):
             item.add_marker(pytest.mark.realtime)
+        if any(_matches(item.nodeid, p) for p in HEAVY):
+            item.add_marker(pytest.mark.heavy)
         # (the first xdist_group mark an item gets is the one xdist reads)
         if item.get_closest_marker("realtime") is not None:
             item.add_marker(pytest.mark.xdist_group(name="realtime"))
