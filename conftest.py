@@ -68,6 +68,12 @@ REALTIME_DEVICE: dict[str, str] = {
     "hil_tests/test_one_frame_attacks.py": "every State ACTIVE all along (a 50 ms watchdog)",
     "tests/firmware/test_sdnotify.py::test_pi_thimble_run_notifies_systemd":
         "a watchdog ping every 0.2 s",
+    # a starved bridge loses a pty's frames (7 of 65 seen under SCHED_IDLE): the count of
+    # a 100 Hz stream's gaps is only exact with the CPU it needs
+    "tests/bridge/test_bridge_serial.py::test_serial_thimble_appears_like_a_native_one":
+        "the loss count of a 100 Hz stream through the bridge",
+    "tests/bridge/test_bridge_can.py::test_can_thimble_appears_like_a_native_one":
+        "the loss count of a 100 Hz stream through the bridge",
 }
 
 #: modules whose tests share an expensive module-scoped fixture (a venv, a recorded session,
@@ -89,7 +95,6 @@ HEAVY = (
     "tests/firmware/test_wheel.py",  # a clean venv built by pip
     "tests/firmware/test_builder.py",
     "tests/test_types.py",  # mypy over the three packages
-    "tests/ros2/test_export.py",  # ROS 2 bag and LeRobot export and their readers
 )
 
 #: the longest tests (20-50 s each, measured), by node-id prefix: handed out first among the
