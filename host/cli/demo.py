@@ -5,7 +5,9 @@ Two emulated thimble device services (thumb = id 1, index = id 2), each the real
 127.0.0.1 (explicit free ports, multicast scouting off); the host with a two-arm MuJoCo team
 and the scripted pick-and-place operator; a live progress line on stderr; at the end a summary
 table and a report folder ``out/demo-<timestamp>/`` with the figures (PNG), the metrics (JSON),
-the recording (MCAP, opens in Foxglove Studio) and the device services' logs.
+the recording (MCAP, opens in Foxglove Studio) and the device services' logs. Everything that
+went wrong (a drop, an uneven grasp, lost real time, a missed goal, lost data) is printed to
+stderr as ``FAILED: ...``; lost data always exits 1, the rest with ``--check``.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from host.controller.rendering import add_rendering_arguments, check_finger_stif
 from host.experiments import felt_truth
 from host.experiments.iv import MAX_HOLD_S, PickPlaceConfig, PickPlaceHooks, run_pick_and_place
 from host.experiments.latency_report import format_stages
-from host.experiments.outcome import clean
+from host.experiments.outcome import clean, report_failures
 from host.experiments.session_report import PAPER_IV
 from host.ros2.options import add_ros2_arguments, check_domain, tap_factory
 from host.session.loop import Progress
@@ -53,6 +55,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--hold", type=float, default=0.0, metavar="S",
                    help="the scripted operator holds the lifted object still, squeezing, S "
                    "seconds longer at the top of the lift before carrying it (default 0)")
+    p.add_argument("--check", action="store_true",
+                   help="exit 1 when the run failed: object dropped, uneven grasp, real time "
+                   "lost or a goal missed (lost data exits 1 always)")
     add_view_arguments(p)
     add_ros2_arguments(p)
     p.set_defaults(func=run)
@@ -176,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"metrics": clean(m), "summary": clean(res.summary),
                           "report": str(out)}, default=str))
-        return _lost(lost)
+        return max(_lost(lost), _failed(m, args.check, lost))
     print(summary_table(m))
     goals = m.get("goals", {})
     print("goals: " + ", ".join(f"{k} {'ok' if v else 'MISSED'}" for k, v in goals.items()))
@@ -186,11 +191,23 @@ def run(args: argparse.Namespace) -> int:
           f"factor {res.summary.get('realtime_factor', float('nan')):.2f}); feedback lost: "
           f"{res.summary.get('feedback_lost')}; operator freezes: "
           f"{res.summary.get('operator_freezes')}")
+    busy = res.summary.get("loop_busy") or {}
+    print(f"loop: busy {busy.get('duty')} of each {busy.get('period_ms')} ms period on average, "
+          f"{busy.get('p99_ms')} ms p99; stalled {res.summary.get('stalled_s')} s, longest "
+          f"stall {res.summary.get('longest_stall_s')} s, late ticks "
+          f"{res.summary.get('late_ticks')}")
     for line in format_stages(m.get("latency", {})):
         print(f"latency {line}")
     print(f"report: {out}/  (demo_velocity.png, demo_force.png, demo.json, demo.mcap, "
           "demo_<thimble>.truth.csv, summary.json, devices/*.log)")
-    return _lost(lost)
+    return max(_lost(lost), _failed(m, args.check, lost))
+
+
+def _failed(m: dict[str, Any], check: bool, lost: str | None) -> int:
+    """Every failure of the run on stderr (the lost data once: ``_lost`` said it); 1 when
+    ``check`` and anything failed."""
+    rest = [f for f in m.get("failures", []) if f != lost]
+    return report_failures("demo", rest, check) if (rest or lost is None) else int(check)
 
 
 def _lost(why: str | None) -> int:
