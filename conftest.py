@@ -176,12 +176,13 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     policy = os.SCHED_OTHER if realtime else os.SCHED_IDLE
     try:
         os.sched_setscheduler(0, policy, os.sched_param(0))
-    except PermissionError:  # leaving SCHED_IDLE needs root (or RLIMIT_NICE): said once
+    except OSError as exc:  # leaving SCHED_IDLE needs root (or RLIMIT_NICE): said once
         if not _idle["warned"]:
             _idle["warned"] = True
             item.warn(pytest.PytestWarning(
-                "a real-time test after other tests on this worker runs under SCHED_IDLE "
-                "(returning to the normal policy needs root): its timing may suffer"))
+                f"scheduling policy unchanged ({exc}): a real-time test may run under "
+                "SCHED_IDLE after other tests on this worker (returning to the normal policy "
+                "needs root), or the rest beside the real-time tests at the normal policy"))
         return
     _idle["now"] = not realtime
 
