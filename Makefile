@@ -30,12 +30,20 @@ SYSTEMD_VERSION ?= 252.39-1~deb12u2
 
 # The venv's packages are installed by uv (its pin is in requirements.lock; pip installs that
 # one wheel first): the same exact pins as pip would install, in about 5 s instead of 35 s.
+# uv trusts the system's certificate store (as pip does), and should uv fail for any reason
+# pip installs the same pins instead.
 UV := $(VENV)/bin/uv
+UV_INSTALL := UV_SYSTEM_CERTS=1 $(UV) pip install --quiet
+PIP_INSTALL := -m pip install --quiet --disable-pip-version-check
 $(STAMP): requirements.lock pyproject.toml firmware/pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check "$$(grep -E '^uv==' requirements.lock)"
-	$(UV) pip install --quiet --python $(PY) -r requirements.lock
-	$(UV) pip install --quiet --python $(PY) --no-deps --no-build-isolation -e firmware -e .
+	$(PY) $(PIP_INSTALL) "$$(grep -E '^uv==' requirements.lock)"
+	$(UV_INSTALL) --python $(PY) -r requirements.lock || { \
+	  echo "uv failed: installing requirements.lock with pip"; \
+	  $(PY) $(PIP_INSTALL) -r requirements.lock; }
+	$(UV_INSTALL) --python $(PY) --no-deps --no-build-isolation -e firmware -e . || { \
+	  echo "uv failed: installing the two packages with pip"; \
+	  $(PY) $(PIP_INSTALL) --no-deps --no-build-isolation -e firmware -e .; }
 	touch $(STAMP)
 
 env: $(STAMP)
@@ -103,7 +111,9 @@ ROS2_VENV := .venv-ros2
 ROS2_STAMP := $(ROS2_VENV)/.installed
 $(ROS2_STAMP): requirements-ros2.lock | $(STAMP)
 	test -x $(ROS2_VENV)/bin/python || $(PYTHON) -m venv $(ROS2_VENV)
-	$(UV) pip install --quiet --python $(ROS2_VENV)/bin/python --no-deps -r requirements-ros2.lock
+	$(UV_INSTALL) --python $(ROS2_VENV)/bin/python --no-deps -r requirements-ros2.lock || { \
+	  echo "uv failed: installing requirements-ros2.lock with pip"; \
+	  $(ROS2_VENV)/bin/python $(PIP_INSTALL) --no-deps -r requirements-ros2.lock; }
 	touch $(ROS2_STAMP)
 
 ros2-env: $(ROS2_STAMP)
