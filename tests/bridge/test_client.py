@@ -131,7 +131,7 @@ def test_client_over_serial(null_modem, fake_thimble, wait_until) -> None:
 
 def test_client_state_is_latest_only(null_modem, fake_thimble, wait_until) -> None:
     """A client that is not polled for a while gets the newest state, not a backlog."""
-    fake_thimble(
+    dev = fake_thimble(
         lambda on_msg, info: SerialLink(null_modem.path_a, "device", 3, on_message=on_msg,
                                        info_provider=info),
         device_id=3, rate_hz=200.0,
@@ -139,7 +139,11 @@ def test_client_state_is_latest_only(null_modem, fake_thimble, wait_until) -> No
     with ThimbleClient(SerialLink(null_modem.path_b, "host", 3)) as client:
         assert wait_until(lambda: client.state() is not None, 5.0)
         first = client.state()
-        time.sleep(0.5)  # 100 states at 200 Hz, not polled
+        # 100 more states sent (0.5 s at 200 Hz; longer when this test gets little CPU, as
+        # beside `make test`'s real-time group), the client not polled meanwhile
+        sent0 = dev.sent
+        assert wait_until(lambda: dev.sent - sent0 >= 100, 10.0), dev.sent - sent0
+        time.sleep(0.05)  # the last ones on their way
         newest = client.state()
         assert first is not None and newest is not None
         # a queue would hand out the state after `first`; the latest slot skips ahead
