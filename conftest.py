@@ -31,6 +31,7 @@
   need a real Pi (``MAY_SKIP``, by name, for the reasons given there). Outside CI a skip still
   prints its reason (``-ra``).
 """
+
 from __future__ import annotations
 
 import os

@@ -181,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"metrics": clean(m), "summary": clean(res.summary),
                           "report": str(out)}, default=str))
-        return max(_lost(lost), _failed(m, args.check, lost))
+        return _exit_code(m, args.check, lost)
     print(summary_table(m))
     goals = m.get("goals", {})
     print("goals: " + ", ".join(f"{k} {'ok' if v else 'MISSED'}" for k, v in goals.items()))
@@ -200,19 +200,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"latency {line}")
     print(f"report: {out}/  (demo_velocity.png, demo_force.png, demo.json, demo.mcap, "
           "demo_<thimble>.truth.csv, summary.json, devices/*.log)")
-    return max(_lost(lost), _failed(m, args.check, lost))
+    return _exit_code(m, args.check, lost)
 
 
-def _failed(m: dict[str, Any], check: bool, lost: str | None) -> int:
-    """Every failure of the run on stderr (the lost data once: ``_lost`` said it); 1 when
-    ``check`` and anything failed."""
-    rest = [f for f in m.get("failures", []) if f != lost]
-    return report_failures("demo", rest, check) if (rest or lost is None) else int(check)
-
-
-def _lost(why: str | None) -> int:
-    """Exit 1, loudly, when the session's data did not all reach the recording."""
-    if why is None:
-        return 0
-    print(f"thimble-host demo: FAILED: {why}", file=sys.stderr)
-    return 1
+def _exit_code(m: dict[str, Any], check: bool, lost: str | None) -> int:
+    """Every failure of the run on stderr (the data lost among them: ``iv.failures`` lists
+    it); 1 when data was lost, or with ``check`` when anything failed."""
+    code = report_failures("demo", m.get("failures", []), check)
+    return 1 if lost is not None else code
